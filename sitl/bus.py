@@ -1,0 +1,59 @@
+"""Zenoh side of the SITL: ground-truth state publisher and the scene queryable.
+
+Defaults follow DESIGN.md: peer mode, and when endpoints are given (tests, the full stack),
+multicast scouting off with explicit loopback endpoints. Payload layouts live in ``sitl.msgs``.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from typing import Callable
+
+import zenoh
+
+from sitl.msgs import VehicleState, scene_key, state_key
+
+__all__ = ["zenoh_config", "StateBus"]
+
+log = logging.getLogger("sitl.bus")
+
+
+def zenoh_config(connect: tuple[str, ...] = (), listen: tuple[str, ...] = ()) -> zenoh.Config:
+    """A peer-mode config; with explicit endpoints, multicast scouting is switched off."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    if connect or listen:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return conf
+
+
+class StateBus:
+    def __init__(self, vehicle: str, conf: zenoh.Config, scene_json: Callable[[], str] | None = None) -> None:
+        self.session = zenoh.open(conf)
+        self._pub = self.session.declare_publisher(
+            state_key(vehicle), congestion_control=zenoh.CongestionControl.DROP
+        )
+        self._scene_json = scene_json
+        self._queryable = self.session.declare_queryable(scene_key(vehicle), self._on_scene_query)
+        self.seq = 0
+
+    def _on_scene_query(self, query: zenoh.Query) -> None:
+        if self._scene_json is None:
+            query.reply_err(b"no scene loaded in this SITL")
+            return
+        query.reply(query.key_expr, self._scene_json().encode())
+
+    def publish(self, state: VehicleState) -> None:
+        self._pub.put(state.encode())
+        self.seq += 1
+
+    def close(self) -> None:
+        try:
+            self._queryable.undeclare()
+            self._pub.undeclare()
+        finally:
+            self.session.close()
