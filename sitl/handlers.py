@@ -126,7 +126,7 @@ class MavlinkHandler:
         elif cmd in (M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_REQUEST_PROTOCOL_VERSION, M.MAV_CMD_GET_HOME_POSITION):
             requested = {
                 M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                M.MAV_CMD_REQUEST_PROTOCOL_VERSION: M.MAVLINK_MSG_ID_PROTOCOL_VERSION,
+                M.MAV_CMD_REQUEST_PROTOCOL_VERSION: 300,
                 M.MAV_CMD_GET_HOME_POSITION: M.MAVLINK_MSG_ID_HOME_POSITION,
             }.get(cmd, int(p[0]) if math.isfinite(p[0]) else -1)
             reply = self._requested_message(requested)
@@ -143,8 +143,8 @@ class MavlinkHandler:
     def _requested_message(self, msg_id: int) -> M.MAVLink_message | None:
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return telemetry.autopilot_version(self.sysid)
-        if msg_id == M.MAVLINK_MSG_ID_PROTOCOL_VERSION:
-            return M.MAVLink_protocol_version_message(200, 100, 200, [0] * 8, [0] * 8)
+        # PROTOCOL_VERSION (300) is not in pymavlink's dialects: UNSUPPORTED, which QGC accepts
+        # (mavlink.md §5) and then assumes MAVLink 2 from AUTOPILOT_VERSION's capabilities.
         if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
             return telemetry.heartbeat(self.sim)
         return telemetry.build(msg_id, self.sim)  # None -> UNSUPPORTED (AVAILABLE_MODES, metadata, ...)

@@ -20,9 +20,13 @@ from typing import BinaryIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["UdpLink", "TlogWriter"]
+__all__ = ["UdpLink", "TlogWriter", "REMOTE_TIMEOUT_S"]
 
 log = logging.getLogger("sitl.link")
+# Decision (beyond PX4): a re-targeted remote that stays silent this long is dropped and the link
+# streams to its default remote again, so a vanished client (or a stray sender) cannot capture
+# the link for ever. MAVSDK forgets a silent vehicle after 10 s; we forget a silent client sooner.
+REMOTE_TIMEOUT_S = 5.0
 
 
 class TlogWriter:
@@ -69,12 +73,16 @@ class UdpLink:
         self.rx_count = 0
         self.tx_count = 0
         self._last_drop_log = 0.0
+        self._last_rx = 0.0
 
     def fileno(self) -> int:
         return self.sock.fileno()
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
         frame = msg.pack(self.mav)
+        self.send_frame(frame)
+
+    def send_frame(self, frame: bytes) -> None:
         try:
             self.sock.sendto(frame, self.remote)
             self.tx_count += 1
@@ -93,6 +101,9 @@ class UdpLink:
     def receive(self) -> list[mavlink.MAVLink_message]:
         """Read every pending datagram; return the well-formed messages."""
         out: list[mavlink.MAVLink_message] = []
+        if self.remote != self.default_remote and time.monotonic() - self._last_rx > REMOTE_TIMEOUT_S:
+            log.info("%s link: %s:%d silent for %.0f s, back to %s:%d", self.name, *self.remote, REMOTE_TIMEOUT_S, *self.default_remote)
+            self.remote = self.default_remote
         while True:
             try:
                 data, addr = self.sock.recvfrom(65535)
@@ -102,6 +113,7 @@ class UdpLink:
                 self.drop("recv-error")  # e.g. ECONNREFUSED reported for an earlier sendto
                 continue
             self.remote = addr  # re-target to the latest sender, as PX4 does
+            self._last_rx = time.monotonic()
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises on some corrupt v2 headers even in robust mode

@@ -62,6 +62,8 @@ class SitlServer:
         self._state_every = max(1, round(rate / cfg.state_rate_hz))
         self._lockstep_steps = round(rate / cfg.lockstep_rate_hz)
         self._stop = False
+        self._hb_nav = self.sim.commander.nav_state
+        self._hb_next = 0.0
 
     # ------------------------------------------------------------------ lifecycle
     def describe(self) -> list[str]:
@@ -105,8 +107,17 @@ class SitlServer:
         for link in self.links:
             for msg in link.receive():
                 self.handler.handle(link, msg)
+        self._mode_heartbeat()
+
+    def _mode_heartbeat(self) -> None:
+        # A mode change is announced at once (a failsafe must not wait up to 1 s to be seen);
+        # arming is not, so MAVSDK's offboard stream trap (mavlink.md §4) is never sprung.
+        if self.sim.commander.nav_state != self._hb_nav:
+            self._heartbeat()
+            self._hb_next = time.monotonic() + 1.0
 
     def _heartbeat(self) -> None:
+        self._hb_nav = self.sim.commander.nav_state
         hb = telemetry.heartbeat(self.sim)
         for link in self.links:
             link.send(hb)
@@ -114,6 +125,8 @@ class SitlServer:
     def _step(self) -> None:
         sim = self.sim
         sim.step()
+        if sim.commander.nav_state != self._hb_nav:
+            self._mode_heartbeat()
         t = sim.t_us
         for link in self.links:
             for msg_id in self.handler.schedule(link).due(t):
@@ -127,12 +140,12 @@ class SitlServer:
         if self.bus is not None and sim.steps % self._state_every == 0:
             self.bus.publish(sim.vehicle_state(self.bus.seq))
 
-    def _lockstep_boundary(self) -> None:
+    def _lockstep_boundary(self, resend: bool = False) -> None:
         sim = self.sim
         for link in self.links:
             link.send(telemetry.BUILDERS[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED](sim))
             link.send(telemetry.BUILDERS[M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION](sim))
-        if self.bus is not None and sim.steps % self._state_every != 0:
+        if self.bus is not None and not resend and sim.steps % self._state_every != 0:
             self.bus.publish(sim.vehicle_state(self.bus.seq))
 
     # ------------------------------------------------------------------ main loop
@@ -141,15 +154,20 @@ class SitlServer:
         sim = self.sim
         dt_us = 1e6 / cfg.sim.vehicle.physics_rate_hz
         end_us = cfg.duration_s * 1e6
-        hb_next = time.monotonic()
+        self._hb_next = time.monotonic()
         wall0, sim0 = time.monotonic(), sim.t_us
         if cfg.lockstep:
             self._lockstep_boundary()
         while not self._stop and sim.t_us < end_us:
             now = time.monotonic()
-            if now >= hb_next:
+            if now >= self._hb_next:
                 self._heartbeat()
-                hb_next = hb_next + 1.0 if now - hb_next < 1.0 else now + 1.0
+                if cfg.lockstep:
+                    # UDP may lose the boundary telemetry, or nobody listened yet: repeat it
+                    # with each heartbeat while waiting, so a late client can answer.
+                    self._lockstep_boundary(resend=True)
+                self._hb_next = self._hb_next + 1.0 if now - self._hb_next < 1.0 else now + 1.0
+            hb_next = self._hb_next
             if cfg.lockstep:
                 if self._answered_ms >= sim.t_us // 1000:
                     for _ in range(self._lockstep_steps):

@@ -1,4 +1,5 @@
 # Sourced by the tools/ scripts: create or reuse .venv at the repo root from the pinned locks.
+set -e
 # Re-installs only when requirements*.lock or pyproject.toml changed (stamp in .venv/).
 # FUSIONFLY_EXTRAS="train" also installs requirements-train.lock (torch, torchvision, onnx).
 _ff_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -16,7 +17,8 @@ if [[ ! -f "$_ff_venv/.stamp-$_ff_stamp" ]]; then
   for _ff_lock in "${_ff_locks[@]}"; do
     "$_ff_venv/bin/python" -m pip install -q -r "$_ff_lock" >&2
   done
-  "$_ff_venv/bin/python" -m pip install -q --no-deps --no-build-isolation -e "$_ff_root" >&2
+  # The repo root on sys.path through a .pth file: an editable install without build tools.
+  "$_ff_venv/bin/python" -c "import site,sys; open(site.getsitepackages()[0]+'/fusionfly-src.pth','w').write(sys.argv[1]+'\n')" "$_ff_root"
   rm -f "$_ff_venv"/.stamp-*
   touch "$_ff_venv/.stamp-$_ff_stamp"
 fi

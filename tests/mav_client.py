@@ -1,0 +1,67 @@
+"""A small pymavlink ground station for tests: QGC's or a companion's side of the wire."""
+from __future__ import annotations
+
+import math
+import os
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as M  # noqa: E402
+
+NAN = math.nan
+
+
+class GroundStation:
+    def __init__(self, port: int, sysid: int = 255, compid: int = 190) -> None:
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=sysid, source_component=compid, dialect="common"
+        )
+        self.target = None
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def wait_heartbeat(self, timeout_s: float = 10.0, sysid: int | None = None):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            hb = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if hb is not None and hb.get_srcComponent() == 1 and (sysid is None or hb.get_srcSystem() == sysid):
+                self.target = hb.get_srcSystem()
+                return hb
+        raise TimeoutError("no autopilot heartbeat")
+
+    def recv(self, msg_type, timeout_s: float = 5.0, cond=None):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            m = self.conn.recv_match(type=msg_type, blocking=True, timeout=0.2)
+            if m is not None and (self.target is None or m.get_srcSystem() == self.target) and (cond is None or cond(m)):
+                return m
+        raise TimeoutError(f"no {msg_type} within {timeout_s} s")
+
+    def command(self, cmd: int, *params: float, timeout_s: float = 3.0, target_system: int | None = None):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.conn.mav.command_long_send(target_system or self.target, 1, cmd, 0, *p)
+        return self.recv("COMMAND_ACK", timeout_s, cond=lambda m: m.command == cmd)
+
+    def set_mode(self, main: int, sub: int = 0):
+        return self.command(M.MAV_CMD_DO_SET_MODE, 1 | 128, main, sub)
+
+    def velocity_ned(self, vn: float, ve: float, vd: float, time_boot_ms: int = 0) -> None:
+        self.conn.mav.set_position_target_local_ned_send(
+            time_boot_ms, self.target, 1, M.MAV_FRAME_LOCAL_NED, 0x9C7 | 1024, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0
+        )
+
+    def mode_of(self, hb) -> tuple[int, int]:
+        return (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF
+
+    def wait_mode(self, main: int, sub: int = 0, timeout_s: float = 10.0):
+        return self.recv("HEARTBEAT", timeout_s, cond=lambda m: m.get_srcComponent() == 1 and self.mode_of(m) == (main, sub))
+
+    def drain(self) -> None:
+        while self.conn.recv_match(blocking=False) is not None:
+            pass
+
+
+def custom_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
