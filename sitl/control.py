@@ -112,7 +112,12 @@ class MulticopterController:
             sxy = math.hypot(bx, by)
             bx, by, bz = bx / sxy * math.sin(tilt_max), by / sxy * math.sin(tilt_max), math.cos(tilt_max)
         # Collective from the vertical demand, projected on the tilted body z.
-        thrust = (acc[2] * (hover / g) - hover) / bz  # negative = upwards
+        # Decision (not PX4, which divides by the *desired* tilt): project on the larger of the
+        # desired and the actual tilt's vertical component, so the collective keeps the vehicle
+        # level in height while the attitude loop is still rotating into a steep tilt.
+        w, x, y, z = st.q_frd_to_ned
+        bz_actual = 1.0 - 2.0 * (x * x + y * y)
+        thrust = (acc[2] * (hover / g) - hover) / max(min(bz, bz_actual), math.cos(tilt_max))  # < 0 = up
         thrust = _clamp(thrust, -p.MPC_THR_MAX, -p.MPC_THR_MIN)
         self._body_z = (bx, by, bz)  # desired body z axis (down) in NED
         self.collective_thrust_norm = -thrust

@@ -57,7 +57,10 @@ class MavlinkHandler:
         }
 
     def schedule(self, link: UdpLink) -> telemetry.StreamSchedule:
-        return self.schedules.setdefault(link.name, telemetry.StreamSchedule())
+        sched = self.schedules.get(link.name)
+        if sched is None:
+            sched = self.schedules[link.name] = telemetry.StreamSchedule()
+        return sched
 
     # ------------------------------------------------------------------ entry
     def handle(self, link: UdpLink, msg: M.MAVLink_message) -> None:

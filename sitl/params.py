@@ -99,18 +99,16 @@ assert all(len(s.name) <= 16 for s in PARAM_SPECS), "MAVLink param ids are at mo
 
 
 class Params:
-    """Current parameter values, with attribute access (``params.MPC_XY_P``)."""
+    """Current parameter values, with attribute access (``params.MPC_XY_P``).
+
+    Values live in the instance ``__dict__`` so the 300 Hz controller reads them at plain
+    attribute speed; every write still goes through :meth:`set` and its validation."""
 
     def __init__(self, overrides: dict[str, float] | None = None) -> None:
         object.__setattr__(self, "_values", {s.name: float(s.default) for s in PARAM_SPECS})
+        self.__dict__.update(self._values)
         for name, value in (overrides or {}).items():
             self.set(name, value)
-
-    def __getattr__(self, name: str) -> float:
-        try:
-            return self._values[name]
-        except KeyError:
-            raise AttributeError(name) from None
 
     def __setattr__(self, name: str, value: float) -> None:
         self.set(name, value)
@@ -131,6 +129,7 @@ class Params:
         if spec.type == INT32:
             value = float(round(value))
         self._values[name] = value
+        self.__dict__[name] = value
         return value
 
     def get(self, name: str) -> float:

@@ -92,9 +92,10 @@ class JsbsimQuad:
     def _load(self) -> "jsbsim.FGFDMExec":
         fdm = jsbsim.FGFDMExec(str(MODEL_ROOT), None)
         fdm.set_debug_level(0)
+        # dt before the model: JSBSim's filters (the motor lags) take their coefficients at load.
+        fdm.set_dt(self.dt_s)
         if not fdm.load_model("fusionquad"):
             raise RuntimeError(f"JSBSim could not load fusionquad from {MODEL_ROOT}")
-        fdm.set_dt(self.dt_s)
         # JSBSim flies over its own sea-level terrain at home lat/lon; the AMSL home altitude is
         # added only when reporting (GLOBAL_POSITION_INT), which keeps the air density at sea level.
         fdm["ic/lat-geod-deg"] = self.cfg.home_lat_deg
@@ -144,6 +145,9 @@ def _quiet(fn):
     """Run fn with stdout/stderr file descriptors pointed at /dev/null (JSBSim's C++ banner)."""
     import sys
 
+    import ctypes
+
+    libc = ctypes.CDLL(None)
     sys.stdout.flush()
     sys.stderr.flush()
     saved = os.dup(1), os.dup(2)
@@ -153,6 +157,7 @@ def _quiet(fn):
         os.dup2(devnull, 2)
         return fn()
     finally:
+        libc.fflush(None)  # C++ iostreams are synced with stdio: push JSBSim's text to /dev/null
         os.dup2(saved[0], 1)
         os.dup2(saved[1], 2)
         for fd in (*saved, devnull):
