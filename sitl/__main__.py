@@ -22,10 +22,10 @@ def main(cfg: SitlConfig) -> int:
 
     world, scene_json = None, None
     if cfg.scene:
-        from sitl.world import scene_from_spec
+        from sitl.world import scene_from_spec, scene_to_json
 
         scene = scene_from_spec(cfg.scene)
-        world, scene_json = scene, scene.to_json()
+        world, scene_json = scene, scene_to_json(scene)
     server = SitlServer(cfg, world=world, scene_json=scene_json)
     previous = {s: signal.signal(s, lambda *_: server.request_stop()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -15,9 +15,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl import telemetry
 from sitl.commander import NavState, nav_state_from_px4_mode
-from sitl.control import TrajectorySetpoint
-from sitl.frames import body_to_ned_yaw_only
 from sitl.link import UdpLink
+from sitl.offboard import SetpointRejected, position_target_to_setpoint
 from sitl.params import ParamError
 from sitl.sim import Simulation
 
@@ -27,12 +26,6 @@ M = mavlink
 log = logging.getLogger("sitl.handlers")
 NAN = math.nan
 
-# type_mask bits (POSITION_TARGET_TYPEMASK)
-_IGN_POS = (1, 2, 4)
-_IGN_VEL = (8, 16, 32)
-_IGN_YAW, _IGN_YAW_RATE = 1024, 2048
-_MAX_SETPOINT_M_S = 100.0  # beyond this a "velocity" is garbage, not an aggressive command
-_MAX_POSITION_M = 10_000.0
 
 
 class MavlinkHandler:
@@ -209,44 +202,16 @@ class MavlinkHandler:
 
     # ------------------------------------------------------------------ offboard
     def _set_position_target(self, link: UdpLink, msg) -> None:
-        sim = self.sim
-        frame = msg.coordinate_frame
-        if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_NED):
-            link.drop("setpoint-frame")
-            self._say_once(f"frame{frame}", M.MAV_SEVERITY_WARNING, f"Offboard: coordinate frame {frame} unsupported")
+        try:
+            sp = position_target_to_setpoint(
+                msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz),
+                msg.yaw, msg.yaw_rate, self.sim.state,
+            )
+        except SetpointRejected as e:
+            link.drop(e.reason)
+            self._say_once(e.reason, M.MAV_SEVERITY_WARNING, str(e))
             return
-        mask = msg.type_mask
-        pos = [NAN if mask & b else v for b, v in zip(_IGN_POS, (msg.x, msg.y, msg.z))]
-        vel = [NAN if mask & b else v for b, v in zip(_IGN_VEL, (msg.vx, msg.vy, msg.vz))]
-        yaw = NAN if mask & _IGN_YAW else msg.yaw
-        yaw_rate = NAN if mask & _IGN_YAW_RATE else msg.yaw_rate
-        used = [v for b, v in zip(_IGN_POS + _IGN_VEL, pos + vel) if not mask & b]
-        if not used or any(not math.isfinite(v) for v in used):
-            link.drop("setpoint-nan")
-            self._say_once("nan", M.MAV_SEVERITY_WARNING, "Offboard: setpoint with NaN/no fields dropped")
-            return
-        if any(abs(v) > _MAX_SETPOINT_M_S for v in vel if v == v) or any(abs(v) > _MAX_POSITION_M for v in pos if v == v):
-            link.drop("setpoint-absurd")
-            self._say_once("absurd", M.MAV_SEVERITY_WARNING, "Offboard: absurd setpoint dropped")
-            return
-        st = sim.state
-        if frame == M.MAV_FRAME_BODY_NED:
-            # PX4: body velocity rotated by the current yaw only; vz passes through. Positions
-            # in BODY_NED are offsets from the current position, rotated the same way.
-            yaw_now = st.euler_rad[2]
-            vel = list(body_to_ned_yaw_only([0.0 if v != v else v for v in vel], yaw_now)) if any(v == v for v in vel) else vel
-            if any(v == v for v in pos):
-                off = body_to_ned_yaw_only([0.0 if v != v else v for v in pos], yaw_now)
-                pos = [st.pos_ned_m[i] + off[i] if pos[i] == pos[i] else NAN for i in range(3)]
-            if yaw == yaw:
-                yaw = yaw_now + yaw
-        sp = TrajectorySetpoint(
-            pos_ned_m=tuple(pos),
-            vel_ned_m_s=tuple(vel),
-            yaw_rad=yaw if math.isfinite(yaw) else NAN,
-            yaw_rate_rad_s=yaw_rate if math.isfinite(yaw_rate) else NAN,
-        )
-        sim.commander.offboard_setpoint(sp)
+        self.sim.commander.offboard_setpoint(sp)
         if self.on_setpoint_stamp is not None:
             self.on_setpoint_stamp(msg.time_boot_ms)
 

@@ -13,6 +13,7 @@ from typing import Protocol
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.battery import Battery, BatteryConfig
+from sitl.collision import CollisionMonitor
 from sitl.commander import Commander
 from sitl.control import MulticopterController, TrajectorySetpoint
 from sitl.msgs import VehicleState
@@ -23,9 +24,9 @@ __all__ = ["SimConfig", "Simulation", "World"]
 
 
 class World(Protocol):
-    """What the simulation needs from a scene: signed clearance of the vehicle sphere."""
+    """What the simulation needs from a scene (``sitl.world.Scene`` is one)."""
 
-    def clearance(self, pos_ned_m: tuple[float, float, float], t_s: float, vehicle_radius_m: float) -> float: ...
+    def obstacles_at(self, t_s: float): ...  # -> sitl.world.ObstacleSnapshot
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,9 @@ class Simulation:
         self.commander = Commander(self.params, self.dt_s)
         self.battery = Battery(cfg.battery)
         self.world = world
+        self._collisions = CollisionMonitor(world, cfg.vehicle_radius_m, self.dt_s) if world is not None else None
+        self.collision_t_us: int | None = None
+        self.clearance_m = math.inf  # to the nearest obstacle, this step
         self.steps = 0
         self.motor_cmd = (0.0, 0.0, 0.0, 0.0)
         self.setpoint = TrajectorySetpoint(idle=True)
@@ -73,11 +77,14 @@ class Simulation:
         self.steps += 1
         self.battery.update(tuple(u * MOTOR_THRUST_MAX_N for u in self.motor_cmd), self.dt_s)
         cmd.battery_remaining = self.battery.remaining
-        if self.world is not None:
-            c = self.world.clearance(self.vehicle.state.pos_ned_m, self.t_us / 1e6, self.cfg.vehicle_radius_m)
+        if self._collisions is not None:
+            st = self.vehicle.state
+            c = self._collisions.clearance(st.pos_ned_m, st.vel_ned_m_s, self.t_us / 1e6)
+            self.clearance_m = c
             self.min_clearance_m = min(self.min_clearance_m, c)
             if c < 0.0 and not cmd.collided:
                 cmd.collided = True
+                self.collision_t_us = self.t_us
                 p = self.vehicle.state.pos_ned_m
                 cmd.say(mavlink.MAV_SEVERITY_CRITICAL, f"Collision at x={p[0]:.1f} y={p[1]:.1f} alt={-p[2]:.1f}")
 
