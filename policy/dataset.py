@@ -1,0 +1,162 @@
+"""Imitation dataset: one shard per expert flight, NumPy ``.npy`` files, a JSON manifest.
+
+Layout (``schema_version`` 1)::
+
+    DATASET/manifest.json          {"schema_version": 1, "image_size_px": S, "k_obstacles": K,
+                                    "state_dim": 9, "shards": [{"name", "n", "scene", "split",
+                                    "speed_m_s", "policy", "outcome", "files": {name: sha256}}]}
+    DATASET/<name>/depth.npy       (N, S, S) float16   network depth, normalised to [0, 1]
+    DATASET/<name>/bem.npy         (N, S, S) uint8     network BEM in {0, 1}
+    DATASET/<name>/state.npy       (N, 9)    float32   policy.features.state_features
+    DATASET/<name>/label.npy       (N, 2)    float32   expert unit xy velocity (NED)
+    DATASET/<name>/obstacles.npy   (N, K, 5) float32   K nearest obstacles relative to the vehicle:
+                                                       dx, dy, dz (NED m), radius m, kind (0 sphere,
+                                                       1 vertical cylinder: dz unused); padded with
+                                                       radius 0 at 1 km
+    DATASET/<name>/meta.npy        (N, 4)    float32   t_s, x_m, y_m, v_set_m_s
+
+The images are stored single-channel at the training resolution; ``network_input`` repeats
+them to three channels (``expand``). A shard is written into a temporary folder and renamed,
+then the manifest is rewritten atomically: an interrupted collection leaves either a complete
+shard or none, and resumes from the manifest. On load every file is checked against its
+SHA-256; a corrupt or missing shard is reported and skipped, never used.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from policy.features import STATE_DIM
+
+__all__ = ["SCHEMA_VERSION", "ShardWriter", "Manifest", "load_manifest", "load_shards", "DatasetError", "FILES"]
+
+SCHEMA_VERSION = 1
+FILES = ("depth", "bem", "state", "label", "obstacles", "meta")
+log = logging.getLogger("policy.dataset")
+
+
+class DatasetError(ValueError):
+    pass
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+@dataclass
+class Manifest:
+    root: Path
+    image_size_px: int
+    k_obstacles: int
+    shards: list[dict]
+
+    def names(self) -> set[str]:
+        return {s["name"] for s in self.shards}
+
+    def save(self) -> None:
+        doc = {"schema_version": SCHEMA_VERSION, "image_size_px": self.image_size_px, "k_obstacles": self.k_obstacles,
+               "state_dim": STATE_DIM, "shards": self.shards}
+        tmp = self.root / "manifest.json.tmp"
+        tmp.write_text(json.dumps(doc, indent=1))
+        os.replace(tmp, self.root / "manifest.json")
+
+
+def load_manifest(root: Path, image_size_px: int | None = None, k_obstacles: int | None = None, create: bool = False) -> Manifest:
+    root = Path(root)
+    path = root / "manifest.json"
+    if not path.exists():
+        if not create:
+            raise DatasetError(f"{root}: no manifest.json (not a dataset folder)")
+        root.mkdir(parents=True, exist_ok=True)
+        m = Manifest(root, int(image_size_px), int(k_obstacles), [])
+        m.save()
+        return m
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise DatasetError(f"{path}: not valid JSON ({e})") from None
+    if doc.get("schema_version") != SCHEMA_VERSION:
+        raise DatasetError(f"{path}: schema_version {doc.get('schema_version')!r}, expected {SCHEMA_VERSION}")
+    m = Manifest(root, int(doc["image_size_px"]), int(doc["k_obstacles"]), list(doc["shards"]))
+    if image_size_px is not None and m.image_size_px != image_size_px:
+        raise DatasetError(f"{root}: dataset is at {m.image_size_px} px, asked for {image_size_px} px")
+    return m
+
+
+class ShardWriter:
+    """Accumulate one flight's samples, then commit them as one shard."""
+
+    def __init__(self, manifest: Manifest) -> None:
+        self.manifest = manifest
+        self.rows: dict[str, list[np.ndarray]] = {k: [] for k in FILES}
+
+    def add(self, depth: np.ndarray, bem: np.ndarray, state: np.ndarray, label: np.ndarray,
+            obstacles: np.ndarray, meta: np.ndarray) -> None:
+        s, k = self.manifest.image_size_px, self.manifest.k_obstacles
+        if depth.shape != (s, s) or bem.shape != (s, s):
+            raise DatasetError(f"images must be ({s}, {s}), got depth {depth.shape}, bem {bem.shape}")
+        if obstacles.shape != (k, 5):
+            raise DatasetError(f"obstacles must be ({k}, 5), got {obstacles.shape}")
+        self.rows["depth"].append(depth.astype(np.float16))
+        self.rows["bem"].append((bem != 0).astype(np.uint8))
+        self.rows["state"].append(state.astype(np.float32))
+        self.rows["label"].append(label.astype(np.float32))
+        self.rows["obstacles"].append(obstacles.astype(np.float32))
+        self.rows["meta"].append(meta.astype(np.float32))
+
+    def __len__(self) -> int:
+        return len(self.rows["label"])
+
+    def commit(self, name: str, info: dict) -> None:
+        root = self.manifest.root
+        if name in self.manifest.names():
+            raise DatasetError(f"shard {name} already in the manifest")
+        tmp = root / f".{name}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        files = {}
+        for key in FILES:
+            arr = np.stack(self.rows[key]) if self.rows[key] else np.zeros((0,), np.float32)
+            np.save(tmp / f"{key}.npy", arr)
+            files[key] = _sha256(tmp / f"{key}.npy")
+        final = root / name
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(tmp, final)
+        self.manifest.shards.append({"name": name, "n": len(self), **info, "files": files})
+        self.manifest.save()
+
+
+def load_shards(manifest: Manifest, names: list[str] | None = None, verify: bool = True) -> dict[str, dict[str, np.ndarray]]:
+    """Memory-map the shards; corrupt or missing ones are logged and skipped."""
+    out = {}
+    for shard in manifest.shards:
+        if names is not None and shard["name"] not in names:
+            continue
+        folder = manifest.root / shard["name"]
+        try:
+            arrays = {}
+            for key in FILES:
+                path = folder / f"{key}.npy"
+                if not path.exists():
+                    raise DatasetError(f"missing {path.name}")
+                if verify and _sha256(path) != shard["files"][key]:
+                    raise DatasetError(f"{path.name} does not match its SHA-256 in the manifest")
+                arrays[key] = np.load(path, mmap_mode="r")
+                if len(arrays[key]) != shard["n"]:
+                    raise DatasetError(f"{path.name} has {len(arrays[key])} rows, manifest says {shard['n']}")
+        except (DatasetError, ValueError, OSError) as e:
+            log.error("skipping corrupt shard %s: %s", shard["name"], e)
+            continue
+        out[shard["name"]] = arrays
+    return out

@@ -1,0 +1,89 @@
+"""Export a trained student to ONNX (opset 17) with its preprocessing contract, and check parity.
+
+Inputs ``depth``, ``bem`` (B,3,S,S) and ``state`` (B,STATE_DIM), output ``velocity_xy`` (B,2), a
+dynamic batch axis, and metadata read by ``policy.runtime``. :func:`check_parity` runs torch and
+onnxruntime on the same inputs and returns the max absolute difference (the tools require
+<= 1e-4 on random and on recorded inputs).
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+
+from perception.camera import DEFAULT_CAMERA
+from policy.features import STATE_DIM
+from policy.model import StudentConfig, StudentNet
+from policy.runtime import OnnxPolicyRuntime
+
+__all__ = ["export_onnx", "load_student", "check_parity", "OPSET"]
+
+OPSET = 17
+
+
+def load_student(checkpoint: str | Path) -> StudentNet:
+    checkpoint = Path(checkpoint)
+    if not checkpoint.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
+    ck = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    try:
+        model = StudentNet(StudentConfig(**ck["model_config"]))
+        model.load_state_dict(ck["model"])
+    except (KeyError, TypeError, RuntimeError) as e:
+        raise ValueError(f"{checkpoint}: not a fusionfly student checkpoint ({e})") from None
+    return model.eval()
+
+
+def _preprocessing(size: int) -> dict:
+    cam = DEFAULT_CAMERA
+    return {
+        "function": "perception.bem.network_input",
+        "size_px": size,
+        "depth": f"metres clipped to [{cam.depth_min_m}, {cam.depth_max_m}], INTER_AREA resize, (d - min)/(max - min)",
+        "bem": "1 where (#positive - #negative) != 0 over the control window, INTER_NEAREST resize",
+        "channels": "single channel repeated to 3, channel-first float32",
+        "state": "policy.features.state_features (9 floats)",
+        "output": "unit xy velocity in local NED; multiply by v_set",
+    }
+
+
+def export_onnx(model: StudentNet, path: str | Path, metadata: dict | None = None) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model = model.eval()
+    s = model.cfg.image_size_px
+    args = (torch.rand(1, 3, s, s), torch.rand(1, 3, s, s), torch.rand(1, STATE_DIM))
+    tmp = path.with_suffix(".onnx.tmp")
+    torch.onnx.export(
+        model, args, str(tmp), opset_version=OPSET, dynamo=False,
+        input_names=["depth", "bem", "state"], output_names=["velocity_xy"],
+        dynamic_axes={"depth": {0: "batch"}, "bem": {0: "batch"}, "state": {0: "batch"}, "velocity_xy": {0: "batch"}},
+    )
+    m = onnx.load(str(tmp))
+    meta = {
+        "fusionfly.variant": model.cfg.variant,
+        "fusionfly.image_size_px": str(s),
+        "fusionfly.state_dim": str(STATE_DIM),
+        "fusionfly.model_config": json.dumps(model.cfg.to_dict()),
+        "fusionfly.preprocessing": json.dumps(_preprocessing(s)),
+        **{f"fusionfly.{k}": (v if isinstance(v, str) else json.dumps(v)) for k, v in (metadata or {}).items()},
+    }
+    for k, v in meta.items():
+        entry = m.metadata_props.add()
+        entry.key, entry.value = k, v
+    onnx.checker.check_model(m)
+    onnx.save(m, str(tmp))
+    os.replace(tmp, path)
+    return path
+
+
+def check_parity(model: StudentNet, onnx_path: str | Path, depth: np.ndarray, bem: np.ndarray, state: np.ndarray) -> float:
+    rt = OnnxPolicyRuntime(onnx_path, expected_variant=model.cfg.variant)
+    with torch.no_grad():
+        ref = model(torch.from_numpy(depth), torch.from_numpy(bem), torch.from_numpy(state)).numpy()
+    got = rt.predict(depth, bem, state)
+    return float(np.abs(ref - got).max())

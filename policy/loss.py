@@ -1,0 +1,44 @@
+"""The paper's imitation loss: 0.7 × velocity MSE + 0.3 × obstacle-proximity penalty.
+
+Penalty (paper eq. ``loss2``): ``2·exp(−3·d_near)`` when ``d_near ≤ 0.5 m``, else 0, with
+``d_near`` the distance between the *predicted path* and the nearest obstacle. Decision: the
+predicted path is the straight horizontal segment the command would fly in ``horizon_s``
+(from the vehicle, along the predicted unit xy velocity × v_set); spheres use the 3-D distance
+from their centre to that segment minus the radius, vertical cylinders the 2-D distance minus
+the radius. The distance is differentiable in the prediction, so the penalty pushes the
+predicted direction away from obstacles the expert's label alone would not explain.
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["penalty", "path_obstacle_distance", "imitation_loss", "W_VELOCITY", "W_PENALTY"]
+
+W_VELOCITY = 0.7
+W_PENALTY = 0.3
+
+
+def penalty(d_near_m: Tensor) -> Tensor:
+    return torch.where(d_near_m <= 0.5, 2.0 * torch.exp(-3.0 * d_near_m), torch.zeros_like(d_near_m))
+
+
+def path_obstacle_distance(unit_xy: Tensor, v_set_m_s: Tensor, obstacles: Tensor, horizon_s: float = 1.0) -> Tensor:
+    """unit_xy (B,2), v_set (B,), obstacles (B,K,5) [dx,dy,dz,r,kind] -> d_near (B,)."""
+    length = (v_set_m_s * horizon_s).unsqueeze(1)  # (B,1)
+    c = obstacles[..., 0:2]  # (B,K,2)
+    # projection of each centre onto the segment [0, length] along unit_xy
+    s = torch.clamp((c * unit_xy.unsqueeze(1)).sum(-1), min=torch.zeros_like(length), max=length)  # (B,K)
+    closest = s.unsqueeze(-1) * unit_xy.unsqueeze(1)  # (B,K,2)
+    dxy2 = ((c - closest) ** 2).sum(-1)
+    is_cyl = obstacles[..., 4] > 0.5
+    dz2 = torch.where(is_cyl, torch.zeros_like(dxy2), obstacles[..., 2] ** 2)
+    d = torch.sqrt(dxy2 + dz2 + 1e-9) - obstacles[..., 3]
+    return d.min(dim=1).values
+
+
+def imitation_loss(pred_unit_xy: Tensor, label_unit_xy: Tensor, v_set_m_s: Tensor, obstacles: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Returns (total, velocity term, penalty term), each averaged over the batch."""
+    vel = ((label_unit_xy - pred_unit_xy) ** 2).sum(dim=1).mean()
+    pen = penalty(path_obstacle_distance(pred_unit_xy, v_set_m_s, obstacles)).mean()
+    return W_VELOCITY * vel + W_PENALTY * pen, vel, pen

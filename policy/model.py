@@ -1,0 +1,153 @@
+"""The student network, all of it in this file: depth + BEM fusion through bidirectional cross-attention.
+
+    depth (B,3,224,224) ─ MobileNet-V3-Small features ─► (B,576,7,7) ─ tokens (B,49,576) ─┐
+    BEM   (B,3,224,224) ─ MobileNet-V3-Small features ─► (B,576,7,7) ─ tokens (B,49,576) ─┤
+        depth2event = Attention(Q = depth, K = V = events)   (paper Eq. F_depth2event)     │
+        event2depth = Attention(Q = events, K = V = depth)   (paper Eq. F_event2depth)     │
+        F_fusion = depth2event + event2depth, mean over the 49 tokens ─► (B, d_attn) ──────┤
+    state (B, STATE_DIM) ─ MLP ─► (B, state_hidden) ──────────────── concat ──────────────┘
+        head MLP ─► (B, 2) ─ normalise ─► unit xy velocity (vx² + vy² = 1), scaled by v_set outside.
+
+Decisions: scaled dot-product attention over the 7×7 spatial tokens with learned Q/K/V projections
+to ``attn_dim`` (the paper gives the softmax form, not the projections); one head; token mean
+pooling. Variants (``StudentConfig.variant``): ``fusion`` (both paths, summed), ``depth2event``,
+``event2depth`` (one path), ``depth_only``/``event_only`` (one backbone, its projected tokens
+pooled; the other input is accepted and ignored, so every variant has the same I/O signature).
+ImageNet weights load from a local torchvision MobileNet-V3-Small state-dict file; nothing is
+downloaded.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torchvision.models import mobilenet_v3_small
+
+from policy.features import STATE_DIM
+
+__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "load_backbone_weights"]
+
+VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
+BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
+
+
+@dataclass(frozen=True)
+class StudentConfig:
+    variant: str = "fusion"
+    image_size_px: int = 224
+    attn_dim: int = 128
+    state_dim: int = STATE_DIM
+    state_hidden: int = 64
+    head_hidden: int = 128
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
+        if self.image_size_px < 32 or self.image_size_px % 32:
+            raise ValueError(f"image_size_px must be a multiple of 32 (>= 32), got {self.image_size_px}")
+
+    @property
+    def uses_depth(self) -> bool:
+        return self.variant != "event_only"
+
+    @property
+    def uses_events(self) -> bool:
+        return self.variant != "depth_only"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class CrossAttention(nn.Module):
+    """softmax(Q Kᵀ / sqrt(d)) V with Q from one modality's tokens and K, V from the other's."""
+
+    def __init__(self, in_dim: int, attn_dim: int) -> None:
+        super().__init__()
+        self.q = nn.Linear(in_dim, attn_dim)
+        self.k = nn.Linear(in_dim, attn_dim)
+        self.v = nn.Linear(in_dim, attn_dim)
+        self.scale = 1.0 / math.sqrt(attn_dim)
+
+    def forward(self, query_tokens: Tensor, context_tokens: Tensor) -> Tensor:
+        q = self.q(query_tokens)  # (B, T, d)
+        k = self.k(context_tokens)  # (B, T, d)
+        v = self.v(context_tokens)  # (B, T, d)
+        w = torch.softmax((q @ k.transpose(1, 2)) * self.scale, dim=-1)  # (B, T, T)
+        return w @ v  # (B, T, d)
+
+
+def _backbone() -> nn.Module:
+    return mobilenet_v3_small(weights=None).features  # (B,3,H,W) -> (B,576,H/32,W/32)
+
+
+class StudentNet(nn.Module):
+    def __init__(self, cfg: StudentConfig = StudentConfig()) -> None:
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.attn_dim
+        self.depth_backbone = _backbone() if cfg.uses_depth else None
+        self.event_backbone = _backbone() if cfg.uses_events else None
+        self.depth2event = CrossAttention(BACKBONE_CHANNELS, d) if cfg.variant in ("fusion", "depth2event") else None
+        self.event2depth = CrossAttention(BACKBONE_CHANNELS, d) if cfg.variant in ("fusion", "event2depth") else None
+        self.single_proj = nn.Linear(BACKBONE_CHANNELS, d) if cfg.variant in ("depth_only", "event_only") else None
+        self.state_mlp = nn.Sequential(nn.Linear(cfg.state_dim, cfg.state_hidden), nn.ReLU(), nn.Linear(cfg.state_hidden, cfg.state_hidden), nn.ReLU())
+        self.head = nn.Sequential(nn.Linear(d + cfg.state_hidden, cfg.head_hidden), nn.ReLU(), nn.Linear(cfg.head_hidden, 2))
+
+    @staticmethod
+    def _tokens(backbone: nn.Module, img: Tensor) -> Tensor:
+        f = backbone(img)  # (B, 576, h, w)
+        return f.flatten(2).transpose(1, 2)  # (B, h*w, 576)
+
+    def fused_feature(self, depth: Tensor, bem: Tensor) -> Tensor:
+        v = self.cfg.variant
+        td = self._tokens(self.depth_backbone, depth) if self.depth_backbone is not None else None
+        te = self._tokens(self.event_backbone, bem) if self.event_backbone is not None else None
+        if v == "depth_only":
+            fused = self.single_proj(td)
+        elif v == "event_only":
+            fused = self.single_proj(te)
+        else:
+            fused = 0
+            if self.depth2event is not None:
+                fused = fused + self.depth2event(td, te)  # Q from depth, K/V from events
+            if self.event2depth is not None:
+                fused = fused + self.event2depth(te, td)  # Q from events, K/V from depth
+        return fused.mean(dim=1)  # (B, d)
+
+    def forward(self, depth: Tensor, bem: Tensor, state: Tensor) -> Tensor:
+        """depth, bem: (B,3,S,S) in [0,1]; state: (B, STATE_DIM) -> unit xy velocity (B, 2)."""
+        s = self.cfg.image_size_px
+        for name, t in (() if torch.jit.is_tracing() else (("depth", depth), ("bem", bem))):
+            if t.ndim != 4 or tuple(t.shape[1:]) != (3, s, s):
+                raise ValueError(f"{name} must have shape (B, 3, {s}, {s}), got {tuple(t.shape)}")
+        if not torch.jit.is_tracing() and (state.ndim != 2 or state.shape[1] != self.cfg.state_dim):
+            raise ValueError(f"state must have shape (B, {self.cfg.state_dim}), got {tuple(state.shape)}")
+        x = torch.cat([self.fused_feature(depth, bem), self.state_mlp(state)], dim=1)
+        out = self.head(x)  # (B, 2)
+        return F.normalize(out, dim=1, eps=1e-6)
+
+
+def load_backbone_weights(model: StudentNet, path: str | Path) -> int:
+    """Load a torchvision MobileNet-V3-Small state dict (ImageNet) into every backbone.
+
+    Returns the number of tensors loaded per backbone. The classifier weights are ignored."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"backbone weights file not found: {path}")
+    sd = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(sd, dict):
+        raise ValueError(f"{path}: expected a state dict, got {type(sd).__name__}")
+    feats = {k[len("features."):]: v for k, v in sd.items() if k.startswith("features.")}
+    if not feats:
+        raise ValueError(f"{path}: no 'features.*' tensors; is this a MobileNet-V3-Small state dict?")
+    for bb in (model.depth_backbone, model.event_backbone):
+        if bb is not None:
+            try:
+                bb.load_state_dict(feats, strict=True)
+            except RuntimeError as e:
+                raise ValueError(f"{path}: not a MobileNet-V3-Small feature state dict: {e}") from None
+    return len(feats)

@@ -1,0 +1,85 @@
+"""Run an exported student with onnxruntime: (depth, BEM, state) -> velocity command. No torch.
+
+The model file carries its contract in ONNX metadata (written by ``policy.export``):
+``fusionfly.variant``, ``fusionfly.image_size_px``, ``fusionfly.state_dim``,
+``fusionfly.preprocessing`` (JSON: depth clip range and normalisation, BEM encoding, channel
+repeat), and the inputs ``depth`` (B,3,S,S) float32, ``bem`` (B,3,S,S) float32, ``state`` (B,9)
+float32, output ``velocity_xy`` (B,2), a unit vector scaled by v_set here.
+This module imports numpy and onnxruntime only: the companion computer loads it.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+__all__ = ["OnnxPolicyRuntime", "ModelFileError", "InputError"]
+
+INPUTS = ("depth", "bem", "state")
+
+
+class ModelFileError(ValueError):
+    """Missing, unreadable, or not a fusionfly student (or the wrong variant)."""
+
+
+class InputError(ValueError):
+    """Wrong shape or dtype for a model input."""
+
+
+class OnnxPolicyRuntime:
+    def __init__(self, path: str | Path, expected_variant: str | None = None, threads: int = 1) -> None:
+        path = Path(path)
+        if not path.is_file():
+            raise ModelFileError(f"model file not found: {path}")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+        except Exception as e:  # onnxruntime raises its own exception types
+            raise ModelFileError(f"{path}: not a loadable ONNX model ({e})") from None
+        meta = self.session.get_modelmeta().custom_metadata_map
+        try:
+            self.variant = meta["fusionfly.variant"]
+            self.image_size_px = int(meta["fusionfly.image_size_px"])
+            self.state_dim = int(meta["fusionfly.state_dim"])
+            self.preprocessing = json.loads(meta["fusionfly.preprocessing"])
+        except (KeyError, ValueError) as e:
+            raise ModelFileError(f"{path}: not a fusionfly student model (metadata {e} missing)") from None
+        if expected_variant is not None and expected_variant != self.variant:
+            raise ModelFileError(f"{path}: model is variant {self.variant!r}, expected {expected_variant!r}")
+        names = [i.name for i in self.session.get_inputs()]
+        if names != list(INPUTS):
+            raise ModelFileError(f"{path}: inputs {names}, expected {list(INPUTS)}")
+        self.path = path
+
+    def _check(self, name: str, x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
+        if not isinstance(x, np.ndarray):
+            raise InputError(f"{name} must be a numpy array, got {type(x).__name__}")
+        if x.dtype != np.float32:
+            raise InputError(f"{name} must be float32, got {x.dtype}")
+        if x.ndim == len(tail):
+            x = x[None]
+        if x.ndim != len(tail) + 1 or tuple(x.shape[1:]) != tail:
+            raise InputError(f"{name} must have shape (B, {', '.join(map(str, tail))}) or ({', '.join(map(str, tail))}), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise InputError(f"{name} contains NaN or inf")
+        return x
+
+    def predict(self, depth: np.ndarray, bem: np.ndarray, state: np.ndarray) -> np.ndarray:
+        """Unit xy velocity, (B, 2) (or (2,) for unbatched inputs)."""
+        s = self.image_size_px
+        single = np.asarray(state).ndim == 1
+        d = self._check("depth", depth, (3, s, s))
+        b = self._check("bem", bem, (3, s, s))
+        st = self._check("state", state, (self.state_dim,))
+        if not len(d) == len(b) == len(st):
+            raise InputError(f"batch sizes differ: depth {len(d)}, bem {len(b)}, state {len(st)}")
+        out = self.session.run(["velocity_xy"], {"depth": d, "bem": b, "state": st})[0]
+        return out[0] if single else out
+
+    def velocity_command(self, depth: np.ndarray, bem: np.ndarray, state: np.ndarray, v_set_m_s: float) -> tuple[float, float]:
+        u = self.predict(depth, bem, state)
+        return float(u[0] * v_set_m_s), float(u[1] * v_set_m_s)

@@ -1,0 +1,248 @@
+"""Training: presets, a seeded loop with validation by scene, checkpoints with resume, metrics.
+
+Presets (``PRESETS``):
+- ``cpu``: what this 2-core machine trains in about two hours: 96×96 px images, a few hundred
+  flights, 12 epochs, batch 32. Smaller resolution is the stated compromise.
+- ``paper``: 224×224 px, 1000 trajectories from 50 scenes, 60 epochs, batch 64; CUDA with mixed
+  precision where a GPU exists.
+
+Outputs in ``out_dir``: ``checkpoint.pt`` (model, optimiser, epoch, RNG states; rewritten
+atomically each epoch; ``resume=True`` continues from it), ``best.pt`` (lowest validation loss),
+``metrics.csv`` (one row per epoch) and ``loss_curve.png``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from policy.dataset import load_manifest, load_shards
+from policy.loss import imitation_loss
+from policy.model import StudentConfig, StudentNet, load_backbone_weights
+
+__all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    dataset_dir: Path
+    out_dir: Path
+    model: StudentConfig = field(default_factory=StudentConfig)
+    epochs: int = 12
+    batch_size: int = 32
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    val_fraction: float = 0.15
+    seed: int = 0
+    flip_augment: bool = True  # mirror left/right (evfly does)
+    backbone_weights: Path | None = None
+    device: str = "auto"  # auto | cpu | cuda
+    max_steps_per_epoch: int | None = None
+    num_threads: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
+            raise ValueError("epochs, batch_size must be >= 1 and lr > 0")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+
+
+PRESETS = {
+    "cpu": dict(model=StudentConfig(image_size_px=96), epochs=12, batch_size=32),
+    "paper": dict(model=StudentConfig(image_size_px=224), epochs=60, batch_size=64),
+}
+
+
+def split_by_scene(shards: list[dict], val_fraction: float, seed: int) -> tuple[list[str], list[str]]:
+    """Whole scenes go to validation (no scene contributes to both sides)."""
+    scenes = sorted({s["scene"] for s in shards})
+    rng = np.random.default_rng(seed)
+    n_val = int(round(len(scenes) * val_fraction)) if len(scenes) > 1 else 0
+    if val_fraction > 0 and len(scenes) > 1:
+        n_val = max(1, n_val)
+    val_scenes = set(rng.permutation(scenes)[:n_val].tolist())
+    train = [s["name"] for s in shards if s["scene"] not in val_scenes]
+    val = [s["name"] for s in shards if s["scene"] in val_scenes]
+    return train, val
+
+
+class _Arrays:
+    """Concatenated in-memory view of shards (N small enough for RAM at the training size)."""
+
+    def __init__(self, shards: dict[str, dict[str, np.ndarray]]) -> None:
+        cat = lambda k: np.concatenate([s[k] for s in shards.values()]) if shards else np.zeros((0,))  # noqa: E731
+        self.depth, self.bem, self.state = cat("depth"), cat("bem"), cat("state")
+        self.label, self.obstacles, self.meta = cat("label"), cat("obstacles"), cat("meta")
+
+    def __len__(self) -> int:
+        return len(self.label)
+
+    def batch(self, idx: np.ndarray, flip: np.ndarray | None, device: torch.device):
+        d = torch.from_numpy(self.depth[idx].astype(np.float32))
+        b = torch.from_numpy(self.bem[idx].astype(np.float32))
+        st = torch.from_numpy(self.state[idx].copy())
+        lab = torch.from_numpy(self.label[idx].copy())
+        obs = torch.from_numpy(self.obstacles[idx].copy())
+        vset = torch.from_numpy(self.meta[idx, 3].copy())
+        if flip is not None and flip.any():
+            f = torch.from_numpy(flip)
+            d[f], b[f] = d[f].flip(-1), b[f].flip(-1)
+            # mirror about the x-z plane: y -> -y; quaternion (w,x,y,z) -> (w,-x,y,-z)
+            st[f, 1] *= -1
+            st[f, 4] *= -1
+            st[f, 6] *= -1
+            lab[f, 1] *= -1
+            obs[f, :, 1] *= -1
+        d3 = d.unsqueeze(1).expand(-1, 3, -1, -1)
+        b3 = b.unsqueeze(1).expand(-1, 3, -1, -1)
+        return [t.to(device) for t in (d3, b3, st, lab, obs, vset)]
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def _evaluate(model, data: _Arrays, cfg: TrainConfig, device) -> tuple[float, float, float]:
+    if len(data) == 0:
+        return math.nan, math.nan, math.nan
+    model.eval()
+    tot = vel = pen = 0.0
+    with torch.no_grad():
+        for i in range(0, len(data), cfg.batch_size):
+            idx = np.arange(i, min(i + cfg.batch_size, len(data)))
+            d, b, st, lab, obs, vset = data.batch(idx, None, device)
+            t, v, p = imitation_loss(model(d, b, st).float(), lab, vset, obs)
+            n = len(idx)
+            tot, vel, pen = tot + t.item() * n, vel + v.item() * n, pen + p.item() * n
+    return tot / len(data), vel / len(data), pen / len(data)
+
+
+def _save_atomic(obj, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _plot(metrics_csv: Path, png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    df = pd.read_csv(metrics_csv)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(df.epoch, df.train_loss, "o-", label="train")
+    if df.val_loss.notna().any():
+        ax.plot(df.epoch, df.val_loss, "s-", label="validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("0.7 MSE + 0.3 penalty")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict:
+    """Train; returns the final metrics row. Deterministic for a given seed on CPU."""
+    torch.manual_seed(cfg.seed)
+    if cfg.num_threads:
+        torch.set_num_threads(cfg.num_threads)
+    device = _device(cfg.device)
+    manifest = load_manifest(cfg.dataset_dir, image_size_px=cfg.model.image_size_px)
+    train_names, val_names = split_by_scene(manifest.shards, cfg.val_fraction, cfg.seed)
+    shards = load_shards(manifest)
+    tr = _Arrays({n: shards[n] for n in train_names if n in shards})
+    va = _Arrays({n: shards[n] for n in val_names if n in shards})
+    if len(tr) == 0:
+        raise ValueError(f"{cfg.dataset_dir}: no usable training samples")
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    model = StudentNet(cfg.model).to(device)
+    if cfg.backbone_weights is not None:
+        load_backbone_weights(model, cfg.backbone_weights)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    amp = device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=amp)
+    rng = np.random.default_rng(cfg.seed)
+    start_epoch, best = 0, math.inf
+    ckpt_path, metrics_path = out / "checkpoint.pt", out / "metrics.csv"
+    if resume and ckpt_path.exists():
+        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        start_epoch, best = ck["epoch"], ck["best_val"]
+        rng.bit_generator.state = ck["numpy_rng"]
+        torch.set_rng_state(ck["torch_rng"])
+    elif metrics_path.exists():
+        metrics_path.unlink()
+    meta = {"train_config": {k: str(v) for k, v in asdict(cfg).items()}, "model": cfg.model.to_dict(),
+            "n_train": len(tr), "n_val": len(va), "train_shards": len(train_names), "val_shards": len(val_names)}
+    (out / "train_info.json").write_text(json.dumps(meta, indent=1))
+    row: dict = {}
+    for epoch in range(start_epoch, cfg.epochs):
+        model.train()
+        order = rng.permutation(len(tr))
+        n_steps = math.ceil(len(tr) / cfg.batch_size)
+        if cfg.max_steps_per_epoch:
+            n_steps = min(n_steps, cfg.max_steps_per_epoch)
+        t0 = time.perf_counter()
+        tot = 0.0
+        bar = tqdm(range(n_steps), desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
+        for step in bar:
+            idx = np.sort(order[step * cfg.batch_size:(step + 1) * cfg.batch_size])
+            flip = rng.random(len(idx)) < 0.5 if cfg.flip_augment else None
+            d, b, st, lab, obs, vset = tr.batch(idx, flip, device)
+            with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=amp):
+                pred = model(d, b, st)
+            loss, _, _ = imitation_loss(pred.float(), lab, vset, obs)
+            opt.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            scaler.step(opt)
+            scaler.update()
+            tot += loss.item()
+            bar.set_postfix(loss=f"{loss.item():.4f}")
+        val_loss, val_vel, val_pen = _evaluate(model, va, cfg, device)
+        row = {"epoch": epoch + 1, "train_loss": tot / n_steps, "val_loss": val_loss, "val_velocity_mse": val_vel,
+               "val_penalty": val_pen, "epoch_s": round(time.perf_counter() - t0, 2)}
+        new = not metrics_path.exists()
+        with open(metrics_path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(row))
+            if new:
+                w.writeheader()
+            w.writerow(row)
+        score = val_loss if not math.isnan(val_loss) else row["train_loss"]
+        if score < best:
+            best = score
+            _save_atomic({"model": model.state_dict(), "model_config": cfg.model.to_dict(), "epoch": epoch + 1}, out / "best.pt")
+        _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1, "best_val": best,
+                      "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                      "model_config": cfg.model.to_dict()}, ckpt_path)
+        _plot(metrics_path, out / "loss_curve.png")
+        if progress:
+            print(f"epoch {epoch + 1}: train {row['train_loss']:.4f}  val {val_loss:.4f}  ({row['epoch_s']} s)", flush=True)
+    return row
+
+
+def config_from_preset(preset: str, **overrides) -> TrainConfig:
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    base = dict(PRESETS[preset])
+    model_over = overrides.pop("model", None)
+    if model_over is not None:
+        base["model"] = model_over
+    base.update({k: v for k, v in overrides.items() if v is not None})
+    return TrainConfig(**base)
+
+
