@@ -1,0 +1,117 @@
+"""The simulated sensor head: sub-frames → events → BEM → network input, per control window.
+
+Given the vehicle state at the previous control instant and at the current one, the head
+renders ``n`` sub-frames at ``t_a + i/n·(t_b − t_a)`` (i = 1..n; poses from
+:func:`perception.subframes.interpolate_pose`, dynamic obstacles at each sub-frame's own time),
+feeds their grayscale to the event model, and returns the depth of the last sub-frame (the
+control instant itself) with the BEM of the window ``(t_a, t_b]``. ``n`` comes from
+:mod:`perception.subframes` using the previous window's depth image. With no refractory period
+the events are only counted (no event list is built), which is the fast path; ask for
+``keep_events=True`` to get them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perception.bem import NETWORK_SIZE_PX, bem_from_counts, network_input
+from perception.camera import DEFAULT_CAMERA, CameraConfig
+from perception.events import EventConfig, EventSimulator
+from perception.render import Renderer
+from perception.subframes import SubframeConfig, flow_bound_px_s, interpolate_pose, subframe_count
+from perception.texture import TextureConfig
+from sitl.frames import R_CAM_FROM_BODY, quat_to_rotmat
+from sitl.msgs import VehicleState
+from sitl.world.scene import Scene
+
+__all__ = ["SensorHeadConfig", "SensorOutput", "SensorHead"]
+
+
+@dataclass(frozen=True)
+class SensorHeadConfig:
+    camera: CameraConfig = DEFAULT_CAMERA
+    events: EventConfig = field(default_factory=EventConfig)
+    subframes: SubframeConfig = field(default_factory=SubframeConfig)
+    texture: TextureConfig = field(default_factory=TextureConfig)
+    network_size_px: int = NETWORK_SIZE_PX
+    max_obstacle_speed_m_s: float = 0.0  # added to the flow bound for dynamic scenes
+
+
+@dataclass(frozen=True)
+class SensorOutput:
+    t_us: int
+    depth_m: np.ndarray  # (H, W) float32, native resolution
+    gray: np.ndarray  # (H, W) float32 DN
+    bem: np.ndarray  # (H, W) uint8
+    net_depth: np.ndarray  # (3, S, S) float32 in [0, 1]
+    net_bem: np.ndarray  # (3, S, S) float32
+    n_subframes: int
+    events: np.ndarray | None = None
+
+
+def _cam_motion(state: VehicleState) -> tuple[np.ndarray, np.ndarray]:
+    r_ned_frd = quat_to_rotmat(state.q_frd_to_ned)
+    vel = np.nan_to_num(np.asarray(state.vel_ned_m_s, dtype=np.float64))
+    rates = np.nan_to_num(np.asarray(state.rates_frd_rad_s, dtype=np.float64))
+    return R_CAM_FROM_BODY @ (r_ned_frd.T @ vel), R_CAM_FROM_BODY @ rates
+
+
+class SensorHead:
+    def __init__(self, cfg: SensorHeadConfig = SensorHeadConfig()) -> None:
+        self.cfg = cfg
+        self.renderer = Renderer(cfg.camera, cfg.texture)
+        self.events = EventSimulator(cfg.events, cfg.camera.height_px, cfg.camera.width_px)
+        self._last: VehicleState | None = None
+        self._last_depth: np.ndarray | None = None
+
+    def reset(self, scene: Scene, state: VehicleState) -> None:
+        frame = self.renderer.render(scene, state.pos_ned_m, state.q_frd_to_ned, state.t_us * 1e-6)
+        self.events.reset(frame.gray, float(state.t_us))
+        self._last, self._last_depth = state, frame.depth_m
+
+    def plan(self, state: VehicleState) -> int:
+        """Sub-frame count for the window ending at ``state``."""
+        assert self._last is not None
+        dt_s = (state.t_us - self._last.t_us) * 1e-6
+        flows = []
+        for s in (self._last, state):
+            v, w = _cam_motion(s)
+            flows.append(flow_bound_px_s(self.cfg.camera, v, w, depth_m=self._last_depth,
+                                         extra_speed_m_s=self.cfg.max_obstacle_speed_m_s))
+        return subframe_count(self.cfg.subframes, max(flows), dt_s)
+
+    def window(self, scene: Scene, state: VehicleState, *, keep_events: bool = False,
+               n_subframes: int | None = None) -> SensorOutput:
+        """Advance to ``state`` (a later time than the last call) and encode the window."""
+        if self._last is None:
+            raise ValueError("SensorHead.window before reset(scene, state)")
+        a = self._last
+        if not state.t_us > a.t_us:
+            raise ValueError(f"state time {state.t_us} us is not after the previous one ({a.t_us} us)")
+        n = self.plan(state) if n_subframes is None else int(n_subframes)
+        dt_s = (state.t_us - a.t_us) * 1e-6
+        v0 = np.nan_to_num(np.asarray(a.vel_ned_m_s, dtype=np.float64))
+        v1 = np.nan_to_num(np.asarray(state.vel_ned_m_s, dtype=np.float64))
+        evs = []
+        frame = None
+        for i in range(1, n + 1):
+            tau = i / n
+            if i == n:
+                pos, q = state.pos_ned_m, state.q_frd_to_ned
+            else:
+                pos, q = interpolate_pose(a.pos_ned_m, v0, a.q_frd_to_ned, state.pos_ned_m, v1,
+                                          state.q_frd_to_ned, dt_s, tau)
+            t_us = a.t_us + tau * (state.t_us - a.t_us)
+            frame = self.renderer.render(scene, pos, q, t_us * 1e-6)
+            ev = self.events.step(frame.gray, t_us, events=keep_events)
+            if keep_events and ev is not None:
+                evs.append(ev)
+        assert frame is not None
+        bem = bem_from_counts(self.events.pop_net_counts())
+        cam = self.cfg.camera
+        nd, nb = network_input(frame.depth_m, bem, depth_min_m=cam.depth_min_m,
+                               depth_max_m=cam.depth_max_m, size_px=self.cfg.network_size_px)
+        self._last, self._last_depth = state, frame.depth_m
+        events = np.concatenate(evs) if keep_events and evs else None
+        return SensorOutput(state.t_us, frame.depth_m, frame.gray, bem, nd, nb, n, events)

@@ -1,0 +1,99 @@
+"""How many frames to render between two control instants, and the poses in between.
+
+Adaptive rule (ESIM's optic-flow sampling, vid2e's "≤ 1 px between frames"): bound the image
+motion of every pixel during the window and render enough sub-frames that no pixel moves more
+than ``max_px_per_subframe`` between consecutive rendered frames.
+
+Flow bound, pinhole model with normalised image coordinates (x, y), depth Z, camera-frame
+velocity v and angular rate ω (optical frame):
+``u̇ = f·[(−v_x + x v_z)/Z + x y ω_x − (1 + x²) ω_y + y ω_z]``,
+``v̇ = f·[(−v_y + y v_z)/Z + (1 + y²) ω_x − x y ω_y − x ω_z]``.
+With a depth image the translational part is evaluated per pixel (exact for a static scene);
+otherwise ``min_depth_m`` and the image corner give a bound. The rotational part is bounded by
+``f·((1 + ρ²)·|ω_xy| + ρ·|ω_z|)``, ρ the corner radius. ``extra_speed_m_s`` adds the fastest
+obstacle's speed to the translational part (dynamic scenes).
+
+Poses in between: position by cubic Hermite (positions and velocities at both ends), attitude
+by slerp; both exact for constant-velocity, constant-rate motion.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from perception.camera import CameraConfig
+
+__all__ = ["SubframeConfig", "flow_bound_px_s", "subframe_count", "interpolate_pose", "slerp"]
+
+
+@dataclass(frozen=True)
+class SubframeConfig:
+    mode: str = "adaptive"  # "adaptive" or "fixed"
+    max_px_per_subframe: float = 4.0
+    fixed_count: int = 8
+    min_count: int = 1
+    max_count: int = 48
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("adaptive", "fixed"):
+            raise ValueError(f"subframe mode must be 'adaptive' or 'fixed', got {self.mode!r}")
+        if not self.max_px_per_subframe > 0:
+            raise ValueError("max_px_per_subframe must be > 0")
+        if not 1 <= self.min_count <= self.max_count or self.fixed_count < 1:
+            raise ValueError("need 1 <= min_count <= max_count and fixed_count >= 1")
+
+
+def flow_bound_px_s(camera: CameraConfig, vel_cam_m_s: Sequence[float], rates_cam_rad_s: Sequence[float],
+                    depth_m: np.ndarray | None = None, min_depth_m: float | None = None,
+                    extra_speed_m_s: float = 0.0) -> float:
+    """Upper bound of the image speed (px/s) of any pixel."""
+    f = camera.fx_px
+    rho2 = (camera.cx_px ** 2 + camera.cy_px ** 2) / f ** 2
+    vx, vy, vz = (float(v) for v in vel_cam_m_s)
+    wx, wy, wz = (float(w) for w in rates_cam_rad_s)
+    rot = f * ((1 + rho2) * math.hypot(wx, wy) + math.sqrt(rho2) * abs(wz))
+    if depth_m is not None:
+        rays = camera.rays_cam()
+        z = np.maximum(np.asarray(depth_m, dtype=np.float64).reshape(-1), camera.depth_min_m)
+        tu = -vx + rays[0] * vz
+        tv = -vy + rays[1] * vz
+        trans = f * float(np.max((np.hypot(tu, tv) + extra_speed_m_s * (1 + np.sqrt(rho2))) / z))
+    else:
+        if min_depth_m is None or not min_depth_m > 0:
+            raise ValueError("flow_bound_px_s needs a depth image or min_depth_m > 0")
+        trans = f * (math.hypot(vx, vy) + math.sqrt(rho2) * abs(vz) + extra_speed_m_s * (1 + math.sqrt(rho2))) / min_depth_m
+    return trans + rot
+
+
+def subframe_count(cfg: SubframeConfig, flow_px_s: float, window_s: float) -> int:
+    """Frames to render in a window (the last one at the window's end)."""
+    if cfg.mode == "fixed":
+        return cfg.fixed_count
+    n = math.ceil(flow_px_s * window_s / cfg.max_px_per_subframe)
+    return int(min(max(n, cfg.min_count), cfg.max_count))
+
+
+def slerp(q0: Sequence[float], q1: Sequence[float], tau: float) -> tuple[float, float, float, float]:
+    a, b = np.asarray(q0, dtype=np.float64), np.asarray(q1, dtype=np.float64)
+    dot = float(a @ b)
+    if dot < 0:
+        b, dot = -b, -dot
+    if dot > 0.9995:
+        q = a + tau * (b - a)
+    else:
+        th = math.acos(dot)
+        q = (math.sin((1 - tau) * th) * a + math.sin(tau * th) * b) / math.sin(th)
+    q = q / np.linalg.norm(q)
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
+
+def interpolate_pose(p0, v0, q0, p1, v1, q1, dt_s: float, tau: float) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+    """Position (Hermite) and attitude (slerp) at fraction ``tau`` of a ``dt_s`` interval."""
+    p0, v0, p1, v1 = (np.asarray(x, dtype=np.float64) for x in (p0, v0, p1, v1))
+    t2, t3 = tau * tau, tau * tau * tau
+    h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + tau, -2 * t3 + 3 * t2, t3 - t2
+    p = h00 * p0 + h10 * dt_s * v0 + h01 * p1 + h11 * dt_s * v1
+    return p, slerp(q0, q1, tau)

@@ -1,0 +1,107 @@
+"""Student network: shapes, unit output, gradient flow per variant, penalty, ImageNet-format weights."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torchvision.models import mobilenet_v3_small
+
+from policy.loss import imitation_loss, path_obstacle_distance, penalty
+from policy.model import VARIANTS, StudentConfig, StudentNet, load_backbone_weights
+
+S = 64  # small images keep the suite fast; the architecture is resolution-agnostic (multiple of 32)
+
+
+def _inputs(b: int = 3, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.rand(b, 3, S, S, generator=g), (torch.rand(b, 3, S, S, generator=g) > 0.8).float(),
+            torch.rand(b, 9, generator=g))
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_that_every_variant_outputs_a_unit_xy_velocity(variant):
+    torch.manual_seed(0)
+    net = StudentNet(StudentConfig(variant=variant, image_size_px=S)).eval()
+    out = net(*_inputs())
+    assert out.shape == (3, 2)
+    assert torch.allclose(out.norm(dim=1), torch.ones(3), atol=1e-5)
+
+
+@pytest.mark.parametrize("variant, depth_matters, events_matter", [
+    ("fusion", True, True), ("depth2event", True, True), ("event2depth", True, True),
+    ("depth_only", True, False), ("event_only", False, True)])
+def test_that_gradients_flow_only_through_the_paths_a_variant_has(variant, depth_matters, events_matter):
+    torch.manual_seed(0)
+    net = StudentNet(StudentConfig(variant=variant, image_size_px=S)).eval()
+    d, b, s = _inputs()
+    d.requires_grad_(True)
+    b.requires_grad_(True)
+    net(d, b, s)[:, 0].sum().backward()
+    grad = lambda t: 0.0 if t.grad is None else t.grad.abs().sum().item()  # noqa: E731  (None: never used)
+    assert (grad(d) > 0) == depth_matters
+    assert (grad(b) > 0) == events_matter
+    # depth2event has no event->depth attention at all, and vice versa
+    assert (net.event2depth is None) == (variant in ("depth2event", "depth_only", "event_only"))
+    assert (net.depth2event is None) == (variant in ("event2depth", "depth_only", "event_only"))
+
+
+def test_that_depth2event_attends_with_depth_queries_over_event_keys():
+    """Attention(Q=depth, K=V=events): permuting the *event* tokens' order leaves each depth query's
+    result unchanged, which is the signature of events being the key/value side."""
+    torch.manual_seed(0)
+    att = StudentNet(StudentConfig(variant="depth2event", image_size_px=S)).depth2event
+    q_tokens, kv_tokens = torch.rand(1, 4, 576), torch.rand(1, 4, 576)
+    perm = torch.tensor([2, 0, 3, 1])
+    a = att(q_tokens, kv_tokens)
+    b = att(q_tokens, kv_tokens[:, perm])
+    assert torch.allclose(a, b, atol=1e-6)
+    assert not torch.allclose(att(q_tokens[:, perm], kv_tokens), a, atol=1e-3)
+
+
+def test_that_the_penalty_is_2exp_minus_3d_below_half_a_metre_and_zero_above():
+    d = torch.tensor([-0.1, 0.0, 0.2, 0.5, 0.5001, 1.0, 5.0])
+    expect = [2 * math.exp(0.3), 2.0, 2 * math.exp(-0.6), 2 * math.exp(-1.5), 0.0, 0.0, 0.0]
+    assert penalty(d).tolist() == pytest.approx(expect, rel=1e-6)
+
+
+def test_that_the_path_distance_is_the_segment_distance_to_the_nearest_obstacle():
+    unit = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
+    v = torch.tensor([5.0, 5.0])
+    # a sphere 3 m ahead, 1 m to the right, 0.5 m below, radius 0.4; a cylinder far away
+    obs = torch.tensor([[[3.0, 1.0, 0.5, 0.4, 0.0], [50.0, 0.0, 0.0, 0.3, 1.0]]] * 2)
+    d = path_obstacle_distance(unit, v, obs, horizon_s=1.0)
+    assert d[0].item() == pytest.approx(math.sqrt(1.0 + 0.25) - 0.4, abs=1e-5)  # flies past it
+    # along +y for 5 m: closest point to (3, 1, 0.5) is (0, 1): distance sqrt(9 + 0.25) - 0.4
+    assert d[1].item() == pytest.approx(math.sqrt(9.0 + 0.25) - 0.4, abs=1e-5)
+    total, vel, pen = imitation_loss(unit, unit, v, obs)
+    assert vel.item() == 0.0 and total.item() == pytest.approx(0.3 * pen.item())
+
+
+def test_that_imagenet_format_weights_load_from_a_local_file(tmp_path):
+    torch.manual_seed(1)
+    reference = mobilenet_v3_small(weights=None)
+    path = tmp_path / "mobilenet_v3_small.pth"
+    torch.save(reference.state_dict(), path)
+    net = StudentNet(StudentConfig(image_size_px=S))
+    n = load_backbone_weights(net, path)
+    assert n == len([k for k in reference.state_dict() if k.startswith("features.")])
+    for bb in (net.depth_backbone, net.event_backbone):
+        for (k, v), (k2, v2) in zip(bb.state_dict().items(), reference.features.state_dict().items()):
+            assert k == k2 and torch.equal(v, v2)
+    with pytest.raises(FileNotFoundError, match="not found"):
+        load_backbone_weights(net, tmp_path / "missing.pth")
+    torch.save({"classifier.0.weight": torch.zeros(1)}, tmp_path / "bad.pth")
+    with pytest.raises(ValueError, match="features"):
+        load_backbone_weights(net, tmp_path / "bad.pth")
+
+
+def test_that_wrong_shapes_and_variants_are_refused():
+    with pytest.raises(ValueError, match="unknown variant"):
+        StudentConfig(variant="late_fusion")
+    net = StudentNet(StudentConfig(image_size_px=S))
+    d, b, s = _inputs()
+    with pytest.raises(ValueError, match=r"depth must have shape \(B, 3, 64, 64\)"):
+        net(d[:, :1], b, s)
+    with pytest.raises(ValueError, match="state must have shape"):
+        net(d, b, s[:, :5])

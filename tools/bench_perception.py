@@ -1,0 +1,222 @@
+#!/usr/bin/env python3
+"""Perception benchmark (issue 3): rendering, event synthesis and the whole sensor head.
+
+One core (BLAS/OpenMP threads = 1 and the process pinned to one CPU), a ``static`` medium scene
+and a ``forest`` scene (test-split seed), flown along the straight, level 17 m/s line with the
+largest minimum clearance (in the medium static scene no straight line is fully clear).
+
+Figures:
+- render depth + grayscale, frames/s at 320×240 (native) and 224×224;
+- event synthesis on the same 346×260 video of the static flight (sub-frames 1/480 s apart):
+  events/s and ms/frame of :class:`perception.events.EventSimulator`, and of a plain
+  vectorised numpy ESIM (the events.md baseline: dense over all pixels, ESIM's crossing loop,
+  events sorted per frame) implemented below and measured in the same run;
+- sensor head (sub-frames + events + BEM + resize) per 30 Hz window at 17 m/s, default
+  settings: real-time factor = simulated time / wall time;
+- BEM IoU of the default sub-frame setting against 1-pixel sub-frame spacing over the first
+  ``--iou-windows`` windows of each scene (Σ intersections / Σ unions).
+
+The last line printed is one JSON object with keys fps_224, fps_native, events_per_s,
+sensor_rtf_17ms, bem_iou_default (plus a few extra keys).
+"""
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_v] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from perception.camera import CameraConfig  # noqa: E402
+from perception.events import EventConfig, EventSimulator, log_intensity  # noqa: E402
+from perception.render import Renderer  # noqa: E402
+from perception.sensor_head import SensorHead, SensorHeadConfig  # noqa: E402
+from perception.subframes import SubframeConfig  # noqa: E402
+from sitl.msgs import VehicleState  # noqa: E402
+from sitl.world import TEST_SEEDS, Scene, generate_scene  # noqa: E402
+
+SPEED_M_S = 17.0
+LEVEL_Q = (1.0, 0.0, 0.0, 0.0)
+X0_M, X1_M = 2.0, 58.0
+
+
+def flight_line(scene: Scene) -> tuple[float, float, float]:
+    """(y, altitude, min clearance) of the clearest straight level line x ∈ [X0, X1]."""
+    xs = np.linspace(X0_M, X1_M, 300)
+    best = (0.0, 2.5, -np.inf)
+    for y in np.linspace(-8, 8, 65):
+        for alt in (1.5, 2.5, 3.5, 5.0, 7.0, 8.5):
+            p = np.column_stack([xs, np.full_like(xs, y), np.full_like(xs, -alt)])
+            c = float(scene.clearance_many(p, 0.0, 0.0, include_bounds=False).min())
+            if c > best[2]:
+                best = (float(y), alt, c)
+    return best
+
+
+def state(t_us: int, y: float, alt: float) -> VehicleState:
+    return VehicleState(t_us=t_us, pos_ned_m=(X0_M + SPEED_M_S * t_us * 1e-6, y, -alt),
+                        vel_ned_m_s=(SPEED_M_S, 0.0, 0.0), q_frd_to_ned=LEVEL_Q, rates_frd_rad_s=(0.0, 0.0, 0.0))
+
+
+def bench_render(scene: Scene, y: float, alt: float, cam: CameraConfig, n: int) -> float:
+    r = Renderer(cam)
+    xs = np.linspace(X0_M, X1_M, n)
+    r.render(scene, (xs[0], y, -alt), LEVEL_Q, 0.0)
+    t0 = time.perf_counter()
+    for x in xs:
+        r.render(scene, (x, y, -alt), LEVEL_Q, (x - X0_M) / SPEED_M_S)
+    return n / (time.perf_counter() - t0)
+
+
+def baseline_esim(logs: list[np.ndarray], ts: list[float], c: float) -> tuple[int, float]:
+    """Plain vectorised numpy ESIM: dense per frame, ESIM's crossing loop, sorted events."""
+    ref = logs[0].reshape(-1).copy()
+    prev = ref.copy()
+    h, w = logs[0].shape
+    n_ev = 0
+    t_start = time.perf_counter()
+    for lg, t0, t1 in zip(logs[1:], ts[:-1], ts[1:]):
+        cur = lg.reshape(-1)
+        diff = cur - prev
+        pol = np.where(diff >= 0, 1.0, -1.0)
+        active = np.abs(diff) > 1e-6
+        cross = ref.copy()
+        xs, ys, tt, pp = [], [], [], []
+        while True:
+            cross = np.where(active, cross + pol * c, cross)
+            hit = active & np.where(pol > 0, (cross > prev) & (cross <= cur), (cross < prev) & (cross >= cur))
+            if not hit.any():
+                break
+            idx = np.flatnonzero(hit)
+            tt.append(t0 + (cross[idx] - prev[idx]) * (t1 - t0) / diff[idx])
+            xs.append(idx % w)
+            ys.append(idx // w)
+            pp.append(pol[idx].astype(np.int8))
+            ref[idx] = cross[idx]
+            active = hit
+        if tt:
+            t_all = np.concatenate(tt)
+            order = np.argsort(t_all, kind="stable")
+            ev = np.empty(len(t_all), dtype=[("x", "<u2"), ("y", "<u2"), ("t", "<f8"), ("p", "i1")])
+            ev["x"], ev["y"] = np.concatenate(xs)[order], np.concatenate(ys)[order]
+            ev["t"], ev["p"] = t_all[order], np.concatenate(pp)[order]
+            n_ev += len(ev)
+        prev = cur
+    return n_ev, time.perf_counter() - t_start
+
+
+def bench_events(scene: Scene, y: float, alt: float, n_frames: int) -> dict[str, float]:
+    cam = CameraConfig(346, 260)
+    r = Renderer(cam)
+    dt_us = 1e6 / 480
+    frames, ts = [], []
+    for i in range(n_frames):
+        t_us = i * dt_us
+        frames.append(r.render(scene, (X0_M + 5.0 + SPEED_M_S * t_us * 1e-6, y, -alt), LEVEL_Q, t_us * 1e-6).gray)
+        ts.append(t_us)
+    logs = [log_intensity(f) for f in frames]
+    sim = EventSimulator(EventConfig(), cam.height_px, cam.width_px)
+    sim.reset(frames[0], 0.0)
+    t0 = time.perf_counter()
+    n_ev = sum(len(sim.step(f, t)) for f, t in zip(frames[1:], ts[1:]))
+    ours = time.perf_counter() - t0
+    sim.reset(frames[0], 0.0)
+    t0 = time.perf_counter()
+    for f, t in zip(frames[1:], ts[1:]):
+        sim.step(f, t, events=False)
+    counts = time.perf_counter() - t0
+    n_base, base = baseline_esim(logs, ts, 0.2)
+    steps = len(frames) - 1
+    return {"events": n_ev, "events_per_s": n_ev / ours, "ms_per_frame": 1e3 * ours / steps,
+            "counts_ms_per_frame": 1e3 * counts / steps, "baseline_events": n_base,
+            "baseline_events_per_s": n_base / base, "baseline_ms_per_frame": 1e3 * base / steps,
+            "events_per_frame": n_ev / steps}
+
+
+def run_head(scene: Scene, y: float, alt: float, sub: SubframeConfig, n_windows: int) -> tuple[float, list[np.ndarray], float]:
+    head = SensorHead(SensorHeadConfig(subframes=sub))
+    head.reset(scene, state(0, y, alt))
+    bems, ns = [], []
+    t0 = time.perf_counter()
+    for k in range(1, n_windows + 1):
+        out = head.window(scene, state(int(round(k * 1e6 / 30)), y, alt))
+        bems.append(out.bem)
+        ns.append(out.n_subframes)
+    wall = time.perf_counter() - t0
+    return (n_windows / 30) / wall, bems, float(np.mean(ns))
+
+
+def main(render_frames: int, event_frames: int, iou_windows: int) -> int:
+    try:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    except (AttributeError, OSError):
+        pass
+    seed = TEST_SEEDS.start
+    scenes = {k: generate_scene(k, seed) for k in ("static", "forest")}
+    lines = {k: flight_line(s) for k, s in scenes.items()}
+    n_windows = int((X1_M - X0_M) / SPEED_M_S * 30)
+    rows, fps = [], {"native": [], "224": []}
+    rtf_sim, rtf_wall, inter, union = 0.0, 0.0, 0, 0
+    mean_sub = {}
+    for kind, s in scenes.items():
+        y, alt, clr = lines[kind]
+        f_nat = bench_render(s, y, alt, CameraConfig(), render_frames)
+        f_224 = bench_render(s, y, alt, CameraConfig().with_size(224, 224), render_frames)
+        fps["native"].append(f_nat)
+        fps["224"].append(f_224)
+        rtf, bems, nsub = run_head(s, y, alt, SubframeConfig(), n_windows)
+        mean_sub[kind] = nsub
+        rtf_sim += n_windows / 30
+        rtf_wall += (n_windows / 30) / rtf
+        _, ref, nref = run_head(s, y, alt, SubframeConfig(max_px_per_subframe=1.0, max_count=4000), iou_windows)
+        i = sum(int((a & b).sum()) for a, b in zip(ref, bems[:iou_windows]))
+        u = sum(int((a | b).sum()) for a, b in zip(ref, bems[:iou_windows]))
+        inter, union = inter + i, union + u
+        rows.append((kind, f"y={y:+.1f} m alt={alt:.1f} m clr={clr:+.2f} m", f_nat, f_224, rtf, nsub, nref, i / max(u, 1)))
+    ev = bench_events(scenes["static"], *lines["static"][:2], event_frames)
+
+    print(f"perception benchmark, 1 core, seed {seed}, {SPEED_M_S} m/s, {n_windows} windows of 1/30 s per scene")
+    print(f"{'scene':8} {'flight line':34} {'fps 320x240':>11} {'fps 224':>8} {'head RTF':>9} {'sub/win':>8} {'ref sub/win':>11} {'BEM IoU':>8}")
+    for k, line, fn, f2, rtf, nsub, nref, iou in rows:
+        print(f"{k:8} {line:34} {fn:11.0f} {f2:8.0f} {rtf:9.3f} {nsub:8.1f} {nref:11.1f} {iou:8.4f}")
+    print(f"events 346x260, {event_frames} frames 1/480 s apart, {ev['events_per_frame']:.0f} events/frame:")
+    print(f"  EventSimulator (events, sorted)    {ev['events_per_s'] / 1e6:7.2f} M events/s  {ev['ms_per_frame']:6.2f} ms/frame")
+    print(f"  EventSimulator (counts only, BEM)  {'':18} {ev['counts_ms_per_frame']:6.2f} ms/frame")
+    print(f"  baseline plain numpy ESIM          {ev['baseline_events_per_s'] / 1e6:7.2f} M events/s  {ev['baseline_ms_per_frame']:6.2f} ms/frame"
+          f"  ({ev['baseline_events']} events vs {ev['events']})")
+    result = {
+        "fps_224": round(len(fps["224"]) / sum(1 / f for f in fps["224"]), 1),
+        "fps_native": round(len(fps["native"]) / sum(1 / f for f in fps["native"]), 1),
+        "events_per_s": round(ev["events_per_s"]),
+        "sensor_rtf_17ms": round(rtf_sim / rtf_wall, 3),
+        "bem_iou_default": round(inter / max(union, 1), 4),
+        "baseline_events_per_s": round(ev["baseline_events_per_s"]),
+        "events_ms_per_frame": round(ev["ms_per_frame"], 3),
+        "mean_subframes_default": {k: round(v, 1) for k, v in mean_sub.items()},
+    }
+    print(json.dumps(result))
+    return 0
+
+
+def cli() -> int:
+    p = argparse.ArgumentParser(description="perception benchmark (one core)")
+    p.add_argument("--render-frames", type=int, default=200, help="frames per render measurement")
+    p.add_argument("--event-frames", type=int, default=200, help="frames of the 346x260 event video")
+    p.add_argument("--iou-windows", type=int, default=12, help="windows per scene for the BEM IoU")
+    a = p.parse_args()
+    if min(a.render_frames, a.event_frames, a.iou_windows) < 2:
+        p.error("frame and window counts must be >= 2")
+    return main(a.render_frames, a.event_frames, a.iou_windows)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())
