@@ -64,6 +64,16 @@ class Manifest:
     def names(self) -> set[str]:
         return {s["name"] for s in self.shards}
 
+    def commit(self, name: str, folder: Path, n: int, files: dict[str, str], info: dict) -> None:
+        """Move a written shard folder into the dataset, then record it (atomic manifest write)."""
+        if name in self.names():
+            raise DatasetError(f"shard {name} already in the manifest")
+        final = self.root / name
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(folder, final)
+        self.shards.append({"name": name, "n": n, **info, "files": files})
+        self.save()
+
     def save(self) -> None:
         doc = {"schema_version": SCHEMA_VERSION, "image_size_px": self.image_size_px, "k_obstacles": self.k_obstacles,
                "state_dim": STATE_DIM, "shards": self.shards}
@@ -95,15 +105,16 @@ def load_manifest(root: Path, image_size_px: int | None = None, k_obstacles: int
 
 
 class ShardWriter:
-    """Accumulate one flight's samples, then commit them as one shard."""
+    """Accumulate one flight's samples and write them to a folder (a worker process may do this);
+    :meth:`Manifest.commit` then moves the folder into the dataset and records it."""
 
-    def __init__(self, manifest: Manifest) -> None:
-        self.manifest = manifest
+    def __init__(self, image_size_px: int, k_obstacles: int) -> None:
+        self.size, self.k = image_size_px, k_obstacles
         self.rows: dict[str, list[np.ndarray]] = {k: [] for k in FILES}
 
     def add(self, depth: np.ndarray, bem: np.ndarray, state: np.ndarray, label: np.ndarray,
             obstacles: np.ndarray, meta: np.ndarray) -> None:
-        s, k = self.manifest.image_size_px, self.manifest.k_obstacles
+        s, k = self.size, self.k
         if depth.shape != (s, s) or bem.shape != (s, s):
             raise DatasetError(f"images must be ({s}, {s}), got depth {depth.shape}, bem {bem.shape}")
         if obstacles.shape != (k, 5):
@@ -118,23 +129,19 @@ class ShardWriter:
     def __len__(self) -> int:
         return len(self.rows["label"])
 
-    def commit(self, name: str, info: dict) -> None:
-        root = self.manifest.root
-        if name in self.manifest.names():
-            raise DatasetError(f"shard {name} already in the manifest")
-        tmp = root / f".{name}.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
+    def write(self, folder: Path) -> dict[str, str]:
+        """Write every array to ``folder`` (replaced if it exists); returns {file: sha256}."""
+        folder = Path(folder)
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir(parents=True)
+        shapes = {"depth": (0, self.size, self.size), "bem": (0, self.size, self.size), "state": (0, STATE_DIM),
+                  "label": (0, 2), "obstacles": (0, self.k, 5), "meta": (0, 4)}
         files = {}
         for key in FILES:
-            arr = np.stack(self.rows[key]) if self.rows[key] else np.zeros((0,), np.float32)
-            np.save(tmp / f"{key}.npy", arr)
-            files[key] = _sha256(tmp / f"{key}.npy")
-        final = root / name
-        shutil.rmtree(final, ignore_errors=True)
-        os.replace(tmp, final)
-        self.manifest.shards.append({"name": name, "n": len(self), **info, "files": files})
-        self.manifest.save()
+            arr = np.stack(self.rows[key]) if self.rows[key] else np.zeros(shapes[key], np.float32)
+            np.save(folder / f"{key}.npy", arr)
+            files[key] = _sha256(folder / f"{key}.npy")
+        return files
 
 
 def load_shards(manifest: Manifest, names: list[str] | None = None, verify: bool = True) -> dict[str, dict[str, np.ndarray]]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +52,14 @@ def _preprocessing(size: int) -> dict:
     }
 
 
+def _export(model: StudentNet, args: tuple, tmp: Path) -> None:
+    torch.onnx.export(
+        model, args, str(tmp), opset_version=OPSET, dynamo=False,
+        input_names=["depth", "bem", "state"], output_names=["velocity_xy"],
+        dynamic_axes={"depth": {0: "batch"}, "bem": {0: "batch"}, "state": {0: "batch"}, "velocity_xy": {0: "batch"}},
+    )
+
+
 def export_onnx(model: StudentNet, path: str | Path, metadata: dict | None = None) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -58,11 +67,11 @@ def export_onnx(model: StudentNet, path: str | Path, metadata: dict | None = Non
     s = model.cfg.image_size_px
     args = (torch.rand(1, 3, s, s), torch.rand(1, 3, s, s), torch.rand(1, STATE_DIM))
     tmp = path.with_suffix(".onnx.tmp")
-    torch.onnx.export(
-        model, args, str(tmp), opset_version=OPSET, dynamo=False,
-        input_names=["depth", "bem", "state"], output_names=["velocity_xy"],
-        dynamic_axes={"depth": {0: "batch"}, "bem": {0: "batch"}, "state": {0: "batch"}, "velocity_xy": {0: "batch"}},
-    )
+    # The TorchScript exporter (dynamo=False): the torch.export one needs onnxscript, and this
+    # static graph gains nothing from it. Its deprecation notice is expected, so it is silenced.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        _export(model, args, tmp)
     m = onnx.load(str(tmp))
     meta = {
         "fusionfly.variant": model.cfg.variant,
@@ -84,6 +93,6 @@ def export_onnx(model: StudentNet, path: str | Path, metadata: dict | None = Non
 def check_parity(model: StudentNet, onnx_path: str | Path, depth: np.ndarray, bem: np.ndarray, state: np.ndarray) -> float:
     rt = OnnxPolicyRuntime(onnx_path, expected_variant=model.cfg.variant)
     with torch.no_grad():
-        ref = model(torch.from_numpy(depth), torch.from_numpy(bem), torch.from_numpy(state)).numpy()
+        ref = model(*(torch.from_numpy(np.array(x, np.float32)) for x in (depth, bem, state))).numpy()
     got = rt.predict(depth, bem, state)
     return float(np.abs(ref - got).max())

@@ -50,9 +50,11 @@ class OnnxPolicyRuntime:
             raise ModelFileError(f"{path}: not a fusionfly student model (metadata {e} missing)") from None
         if expected_variant is not None and expected_variant != self.variant:
             raise ModelFileError(f"{path}: model is variant {self.variant!r}, expected {expected_variant!r}")
-        names = [i.name for i in self.session.get_inputs()]
-        if names != list(INPUTS):
-            raise ModelFileError(f"{path}: inputs {names}, expected {list(INPUTS)}")
+        # The exporter drops an input the variant never reads (depth_only has no "bem"); the
+        # runtime still takes all three so every variant is called the same way.
+        self._inputs = [i.name for i in self.session.get_inputs()]
+        if not set(self._inputs) <= set(INPUTS) or "state" not in self._inputs:
+            raise ModelFileError(f"{path}: inputs {self._inputs}, expected a subset of {list(INPUTS)} with 'state'")
         self.path = path
 
     def _check(self, name: str, x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
@@ -77,7 +79,8 @@ class OnnxPolicyRuntime:
         st = self._check("state", state, (self.state_dim,))
         if not len(d) == len(b) == len(st):
             raise InputError(f"batch sizes differ: depth {len(d)}, bem {len(b)}, state {len(st)}")
-        out = self.session.run(["velocity_xy"], {"depth": d, "bem": b, "state": st})[0]
+        feed = {"depth": d, "bem": b, "state": st}
+        out = self.session.run(["velocity_xy"], {k: feed[k] for k in self._inputs})[0]
         return out[0] if single else out
 
     def velocity_command(self, depth: np.ndarray, bem: np.ndarray, state: np.ndarray, v_set_m_s: float) -> tuple[float, float]:

@@ -1,0 +1,173 @@
+"""Expert demonstrations with perception on: one shard per flight (``policy.dataset`` layout).
+
+Jobs: scenes from the TRAIN seed range across the three kinds × the four speeds × repeats.
+The paper's default is 1000 trajectories from 50 training scenes: 50 scenes × 4 speeds × 5
+repeats. Repeats differ by DART-style action noise (decision): the expert labels every state
+with its clean command, while the executed command carries seeded Gaussian noise
+(``noise_frac`` × v_set per horizontal axis), so the data covers the off-nominal states a
+student visits. Repeat 0 is noise free. Workers write shard folders; the main process commits
+them to the manifest, so an interrupted collection resumes by skipping committed shards.
+
+``dagger_rounds`` (option): after training, the student flies and the expert labels the states
+it visits (``collect(..., driver=StudentPolicy)``); the shards are added to the same dataset.
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import zlib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from perception.sensor_head import SensorHeadConfig
+from policy.dataset import Manifest, ShardWriter, load_manifest
+from policy.features import state_features
+from policy.frames import SensorFrames
+from policy.interface import Command, Observation
+from policy.runner import FlightConfig, fly
+
+__all__ = ["CollectConfig", "Job", "make_jobs", "collect", "nearest_obstacles"]
+
+SPEEDS_M_S = (5.0, 9.0, 13.0, 17.0)
+KINDS = ("static", "mixed", "forest")
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    out_dir: Path
+    n_scenes: int = 50
+    repeats: int = 5
+    speeds_m_s: tuple[float, ...] = SPEEDS_M_S
+    kinds: tuple[str, ...] = KINDS
+    image_size_px: int = 224
+    k_obstacles: int = 8
+    expert: str = "sps"
+    noise_frac: float = 0.15
+    first_seed: int = 0
+    workers: int = max(1, (os.cpu_count() or 1))
+    sensor: SensorHeadConfig = field(default_factory=SensorHeadConfig)
+
+    def __post_init__(self) -> None:
+        if self.n_scenes < 1 or self.repeats < 1 or not self.speeds_m_s:
+            raise ValueError("need at least one scene, repeat and speed")
+
+
+@dataclass(frozen=True)
+class Job:
+    scene: str
+    speed_m_s: float
+    repeat: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.scene.replace(':', '-')}_v{self.speed_m_s:g}_r{self.repeat}"
+
+
+def make_jobs(cfg: CollectConfig) -> list[Job]:
+    from sitl.world import seeds_for_split
+
+    jobs = []
+    for i in range(cfg.n_scenes):
+        kind = cfg.kinds[i % len(cfg.kinds)]
+        seed = seeds_for_split("train", i // len(cfg.kinds) + 1, first=cfg.first_seed)[-1]
+        for v in cfg.speeds_m_s:
+            for r in range(cfg.repeats):
+                jobs.append(Job(f"{kind}:{seed}", v, r))
+    return jobs
+
+
+def nearest_obstacles(scene, pos_ned_m, t_s: float, k: int) -> np.ndarray:
+    """(k, 5) [dx, dy, dz, r, kind] of the k obstacles with the smallest surface distance."""
+    snap = scene.obstacles_at(t_s)
+    p = np.asarray(pos_ned_m)
+    rows = []
+    if len(snap.sphere_radii_m):
+        d = snap.sphere_centers_ned_m - p
+        rows.append(np.column_stack([d, snap.sphere_radii_m, np.zeros(len(d))]))
+    if len(snap.cylinder_radii_m):
+        dxy = snap.cylinder_centers_xy_m - p[:2]
+        rows.append(np.column_stack([dxy, np.zeros(len(dxy)), snap.cylinder_radii_m, np.ones(len(dxy))]))
+    out = np.zeros((k, 5), np.float32)
+    out[:, 0] = 1000.0  # padding: far away, radius 0
+    if rows:
+        allr = np.concatenate(rows)
+        dist = np.where(allr[:, 4] > 0.5, np.hypot(allr[:, 0], allr[:, 1]), np.linalg.norm(allr[:, :3], axis=1)) - allr[:, 3]
+        idx = np.argsort(dist)[:k]
+        out[: len(idx)] = allr[idx]
+    return out
+
+
+class _Recorder:
+    """Wraps the expert: records (frame, state, clean label, obstacles), executes a noisy command."""
+
+    def __init__(self, expert, scene, writer: ShardWriter, noise_m_s: float, rng: np.random.Generator, k: int) -> None:
+        self.expert, self.scene, self.writer, self.noise, self.rng, self.k = expert, scene, writer, noise_m_s, rng, k
+        self.name = f"recorder({expert.name})"
+
+    def reset(self, scene, v_set_m_s: float) -> None:
+        self.expert.reset(scene, v_set_m_s)
+
+    def act(self, obs: Observation) -> Command:
+        cmd = self.expert.act(obs)
+        st = obs.state
+        vx, vy = cmd.vel_ned_m_s[0], cmd.vel_ned_m_s[1]
+        n = math.hypot(vx, vy)
+        label = np.array([vx / n, vy / n] if n > 1e-6 else [1.0, 0.0], np.float32)
+        f = obs.frame
+        self.writer.add(
+            f.net_depth[0], f.net_bem[0],
+            state_features(st.vel_ned_m_s, st.q_frd_to_ned, obs.v_set_m_s, -st.pos_ned_m[2], obs.hold_alt_m),
+            label, nearest_obstacles(self.scene, st.pos_ned_m, obs.t_s, self.k),
+            np.array([obs.t_s, st.pos_ned_m[0], st.pos_ned_m[1], obs.v_set_m_s], np.float32),
+        )
+        if self.noise > 0:
+            e = self.rng.normal(0.0, self.noise, 2)
+            cmd = replace(cmd, vel_ned_m_s=(vx + e[0], vy + e[1], cmd.vel_ned_m_s[2]))
+        return cmd
+
+
+def _run_job(args: tuple[CollectConfig, Job]) -> tuple[Job, str, int, dict, str]:
+    cfg, job = args
+    from policy.experts import make_policy
+    from sitl.world import scene_from_spec
+
+    scene = scene_from_spec(job.scene)
+    rng = np.random.default_rng(zlib.crc32(job.name.encode()))  # stable across processes and runs
+    writer = ShardWriter(cfg.image_size_px, cfg.k_obstacles)
+    noise = 0.0 if job.repeat == 0 else cfg.noise_frac * job.speed_m_s
+    sensor = replace(cfg.sensor, network_size_px=cfg.image_size_px)
+    rec = _Recorder(make_policy(cfg.expert), scene, writer, noise, rng, cfg.k_obstacles)
+    result = fly(rec, scene, FlightConfig(speed_m_s=job.speed_m_s), frame_source=SensorFrames(scene, sensor))
+    tmp = cfg.out_dir / f".{job.name}.{os.getpid()}.tmp"
+    files = writer.write(tmp)
+    return job, str(tmp), len(writer), files, result.outcome.value
+
+
+def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = True) -> Manifest:
+    manifest = load_manifest(cfg.out_dir, cfg.image_size_px, cfg.k_obstacles, create=True)
+    if manifest.image_size_px != cfg.image_size_px:
+        raise ValueError(f"{cfg.out_dir} holds {manifest.image_size_px} px data; asked for {cfg.image_size_px} px")
+    todo = [j for j in (jobs if jobs is not None else make_jobs(cfg)) if j.name not in manifest.names()]
+    bar = tqdm(total=len(todo), desc="collect", unit="flight", disable=not progress)
+
+    def commit(res) -> None:
+        job, tmp, n, files, outcome = res
+        info = {"scene": job.scene, "split": "train", "speed_m_s": job.speed_m_s, "repeat": job.repeat,
+                "policy": cfg.expert, "outcome": outcome}
+        manifest.commit(job.name, Path(tmp), n, files, info)
+        bar.update(1)
+
+    if cfg.workers <= 1 or len(todo) <= 1:
+        for job in todo:
+            commit(_run_job((cfg, job)))
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(cfg.workers) as pool:
+            for res in pool.imap_unordered(_run_job, [(cfg, j) for j in todo]):
+                commit(res)
+    bar.close()
+    return manifest

@@ -1,0 +1,39 @@
+"""A learned policy in the runner: the exported ONNX student through ``policy.runtime``.
+
+Inputs: the frame's network depth (float16-rounded, as on the bus and in the dataset) and BEM,
+and ``policy.features.state_features``. Output: the unit xy velocity × v_set, altitude held
+at the course altitude (the paper's student flies xy only).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from policy.features import state_features
+from policy.frames import quantize_like_the_bus
+from policy.interface import Command, Observation
+from policy.runtime import OnnxPolicyRuntime
+
+__all__ = ["StudentPolicy"]
+
+
+class StudentPolicy:
+    name = "student"
+
+    def __init__(self, runtime: OnnxPolicyRuntime) -> None:
+        self.runtime = runtime
+        self.v_set_m_s = 1.0
+
+    def reset(self, scene, v_set_m_s: float) -> None:  # the student never sees the scene
+        self.v_set_m_s = v_set_m_s
+
+    def act(self, obs: Observation) -> Command:
+        f = obs.frame
+        if f is None:
+            raise ValueError("the student needs perception frames (run the runner with a frame source)")
+        st = obs.state
+        feats = state_features(st.vel_ned_m_s, st.q_frd_to_ned, obs.v_set_m_s, -st.pos_ned_m[2], obs.hold_alt_m)
+        vx, vy = self.runtime.velocity_command(quantize_like_the_bus(f.net_depth), np.ascontiguousarray(f.net_bem, dtype=np.float32),
+                                               feats, obs.v_set_m_s)
+        return Command((vx, vy, math.nan), hold_alt_m=obs.hold_alt_m)

@@ -1,0 +1,85 @@
+"""Student issue acceptance: tiny collection -> short training -> ONNX export -> parity -> closed-loop flight."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from policy.collect import CollectConfig, Job, collect
+from policy.dataset import load_manifest, load_shards
+from policy.export import check_parity, export_onnx, load_student
+from policy.frames import SensorFrames
+from policy.interface import Outcome
+from policy.model import StudentConfig
+from policy.runner import FlightConfig, fly
+from policy.runtime import OnnxPolicyRuntime
+from policy.student import StudentPolicy
+from policy.train import TrainConfig, train
+from perception.sensor_head import SensorHeadConfig
+from sitl.world import scene_from_spec
+
+SIZE = 32
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    root = tmp_path_factory.mktemp("student")
+    ccfg = CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1)
+    jobs = [Job("static:1", 5.0, 0), Job("forest:2", 5.0, 1)]
+    manifest = collect(ccfg, jobs=jobs, progress=False)
+    tcfg = TrainConfig(dataset_dir=root / "data", out_dir=root / "run", model=StudentConfig(image_size_px=SIZE),
+                       epochs=2, batch_size=16, max_steps_per_epoch=4, val_fraction=0.5, num_threads=2)
+    row = train(tcfg, progress=False)
+    model = load_student(root / "run" / "best.pt")
+    onnx_path = export_onnx(model, root / "student.onnx")
+    return root, manifest, row, model, onnx_path
+
+
+def test_that_the_collection_wrote_verified_shards_with_labels_of_unit_length(pipeline):
+    root, manifest, *_ = pipeline
+    assert [s["name"] for s in manifest.shards] == ["static-1_v5_r0", "forest-2_v5_r1"]
+    shards = load_shards(load_manifest(root / "data"))
+    assert len(shards) == 2
+    for arrays in shards.values():
+        n = len(arrays["label"])
+        assert n > 30  # at least a second of flight at 30 Hz
+        assert arrays["depth"].shape == (n, SIZE, SIZE) and arrays["bem"].shape == (n, SIZE, SIZE)
+        assert np.allclose(np.linalg.norm(arrays["label"], axis=1), 1.0, atol=1e-5)
+        assert 0.0 <= float(np.min(arrays["depth"])) and float(np.max(arrays["depth"])) <= 1.0
+        assert set(np.unique(arrays["bem"])) <= {0, 1}
+        assert np.asarray(arrays["bem"]).any()  # ego-motion produced events
+    # collecting again does nothing: both shards are already there
+    again = collect(CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1),
+                    jobs=[Job("static:1", 5.0, 0), Job("forest:2", 5.0, 1)], progress=False)
+    assert len(again.shards) == 2
+
+
+def test_that_training_wrote_metrics_checkpoints_and_a_curve(pipeline):
+    root, _, row, *_ = pipeline
+    assert row["epoch"] == 2 and np.isfinite(row["train_loss"]) and np.isfinite(row["val_loss"])
+    for name in ("checkpoint.pt", "best.pt", "metrics.csv", "loss_curve.png", "train_info.json"):
+        assert (root / "run" / name).is_file(), name
+    assert len((root / "run" / "metrics.csv").read_text().strip().splitlines()) == 3
+
+
+def test_that_onnxruntime_matches_torch_on_random_and_recorded_inputs(pipeline):
+    root, _, _, model, onnx_path = pipeline
+    rng = np.random.default_rng(0)
+    d = rng.random((4, 3, SIZE, SIZE), dtype=np.float32)
+    b = (rng.random((4, 3, SIZE, SIZE)) > 0.7).astype(np.float32)
+    s = rng.normal(0, 0.5, (4, 9)).astype(np.float32)
+    assert check_parity(model, onnx_path, d, b, s) <= 1e-4
+    arr = next(iter(load_shards(load_manifest(root / "data")).values()))
+    rep = lambda x: np.repeat(np.asarray(x[:8], np.float32)[:, None], 3, axis=1)  # noqa: E731
+    assert check_parity(model, onnx_path, rep(arr["depth"]), rep(arr["bem"]), np.asarray(arr["state"][:8])) <= 1e-4
+
+
+def test_that_the_exported_student_flies_a_closed_loop_course(pipeline):
+    *_, onnx_path = pipeline
+    scene = scene_from_spec("static:2000001")
+    policy = StudentPolicy(OnnxPolicyRuntime(onnx_path, expected_variant="fusion"))
+    frames = SensorFrames(scene, SensorHeadConfig(network_size_px=SIZE))
+    result = fly(policy, scene, FlightConfig(speed_m_s=5.0, timeout_s=8.0), frame_source=frames)
+    assert result.outcome in (Outcome.SUCCESS, Outcome.COLLISION, Outcome.OUT_OF_BOUNDS, Outcome.TIMEOUT), result.message
+    assert len(result.record) > 10
+    speeds = np.hypot(result.record.cmd_vx_m_s, result.record.cmd_vy_m_s)
+    assert np.allclose(speeds, 5.0, atol=1e-4)  # unit xy output scaled by v_set
