@@ -1,0 +1,69 @@
+"""Privileged expert planners and a name registry, so worker processes build policies by name.
+
+``make_policy("sps", directions="xy", d_safety_m=0.4)``: keyword arguments set fields of the
+expert's config; the fields of its nested ``feasibility`` (FeasibilityConfig) and ``score``
+(ScoreConfig) are accepted by name too. Unknown names raise ``ValueError``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+from policy.experts.common import FeasibilityConfig, ScoreConfig, StraightLine
+from policy.experts.grid import GridConfig, GridExpert
+from policy.experts.sps import SpsConfig, SpsExpert
+from policy.experts.vitfly import VitflyConfig, VitflyExpert
+from policy.interface import Policy
+
+__all__ = ["make_policy", "POLICIES", "SpsExpert", "SpsConfig", "GridExpert", "GridConfig",
+           "VitflyExpert", "VitflyConfig", "FeasibilityConfig", "ScoreConfig", "StraightLine"]
+
+
+def _build_config(cls: type, kw: dict[str, Any]) -> Any:
+    top = {f.name for f in dataclasses.fields(cls)}
+    nested = {name: {} for name in ("feasibility", "score") if name in top}
+    nested_types = {"feasibility": FeasibilityConfig, "score": ScoreConfig}
+    flat: dict[str, Any] = {}
+    for k, v in kw.items():
+        if k in top and k not in nested:
+            flat[k] = v
+            continue
+        owner = next((n for n in nested if k in {f.name for f in dataclasses.fields(nested_types[n])}), None)
+        if owner is None:
+            raise ValueError(f"{cls.__name__} has no option {k!r}; known: {', '.join(sorted(top))}"
+                             + "".join(f", {n}.*" for n in nested))
+        nested[owner][k] = v
+    for n, fields in nested.items():
+        flat[n] = nested_types[n](**fields)
+    return cls(**flat)
+
+
+def _sps(**kw: Any) -> Policy:
+    return SpsExpert(_build_config(SpsConfig, kw))
+
+
+def _grid(**kw: Any) -> Policy:
+    return GridExpert(_build_config(GridConfig, kw))
+
+
+def _vitfly(**kw: Any) -> Policy:
+    seed = kw.pop("seed", 0)
+    return VitflyExpert(_build_config(VitflyConfig, kw), seed=seed)
+
+
+POLICIES: dict[str, Callable[..., Policy]] = {
+    "sps": _sps,
+    "grid": _grid,
+    "vitfly": _vitfly,
+    "straight": StraightLine,
+}
+
+
+def make_policy(name: str, **kw: Any) -> Policy:
+    """A fresh policy by registry name (``sps``, ``grid``, ``vitfly``, ``straight``)."""
+    if name not in POLICIES:
+        raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
+    kw = dict(kw)
+    if name in ("sps", "grid"):
+        kw.pop("seed", None)  # deterministic experts: the flight seed does not change them
+    return POLICIES[name](**kw)

@@ -1,0 +1,384 @@
+"""What SPS and the grid baseline share: obstacle model, swept-segment feasibility, the score,
+margin relaxation and the velocity command. Only the candidate waypoints differ between them,
+so "grid and SPS score the same candidate identically" holds by construction (one code path).
+
+Every candidate is the flight from the vehicle position ``p`` toward a waypoint ``w``: the straight
+chord (``path_model="segment"``) or the path the vehicle flies when commanded along it
+(``"response"``, default; see README.md). Its clearance is the minimum, along the path, of the
+distance to every obstacle surface minus the vehicle radius (and, optionally, to the course's side
+walls, ground and ceiling). Static spheres and trunks are tested piece by piece, exactly; dynamic
+spheres are *predicted along the path*: the vehicle is at its predicted position at time
+``t + τ`` and the obstacle at ``scene.obstacles_at(t + τ)``,
+sampled on a global time lattice (cached, linearly interpolated) and tested interval by interval
+with the exact relative-segment distance. A candidate is feasible when its clearance exceeds the
+safety margin; when none is, the margin drops by ``relax_step_m`` until one is (paper). See
+README.md in this folder for the interpretation of the score.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from policy.interface import Command, Observation
+
+__all__ = [
+    "FeasibilityConfig", "ScoreConfig", "ObstacleModel", "Evaluation", "CandidateExpert",
+    "score_candidates", "relax_and_select", "frame_axes", "StraightLine",
+]
+
+_BROAD_PAD_M = 2.5  # broad phase: obstacles farther than this from a path's box only saturate s_safety
+
+
+@dataclass(frozen=True)
+class FeasibilityConfig:
+    d_safety_m: float = 0.5  # initial safety margin on the clearance (after the vehicle radius)
+    relax_step_m: float = 0.2  # the paper's relaxation increment
+    max_relax_steps: int = 100  # then fall back to the candidate with the largest clearance
+    vehicle_radius_m: float = 0.15  # SimConfig.vehicle_radius_m
+    include_bounds: bool = True  # side walls (y), ground and ceiling count as obstacles
+    dyn_dt_s: float = 0.1  # time lattice for predicting dynamic obstacles
+    path_model: str = "response"  # "segment": the straight chord; "response": the flown path
+    path_samples: int = 6  # pieces per candidate path (the "segment" chord needs only 1 against static obstacles)
+    response_delay_s: float = 0.1  # closed-loop velocity response of the SITL controller
+    response_tau_s: float = 0.35
+
+    def __post_init__(self) -> None:
+        if not self.relax_step_m > 0:
+            raise ValueError(f"relax_step_m must be > 0, got {self.relax_step_m}")
+        if self.path_model not in ("segment", "response"):
+            raise ValueError(f"path_model must be 'segment' or 'response', got {self.path_model!r}")
+        if self.path_samples < 1 or not self.response_tau_s > 0 or self.response_delay_s < 0:
+            raise ValueError("path_samples must be >= 1, response_tau_s > 0, response_delay_s >= 0")
+        if self.vehicle_radius_m < 0 or self.max_relax_steps < 0 or not self.dyn_dt_s > 0:
+            raise ValueError("vehicle_radius_m and max_relax_steps must be >= 0, dyn_dt_s > 0")
+
+
+@dataclass(frozen=True)
+class ScoreConfig:
+    """score = w_goal s_goal + w_safety s_safety + w_x_offset (1 - x_off) - w_y_offset κ y_off.
+
+    s_goal = (1 + cos∠(d, goal direction)) / 2; s_safety = clip(clearance / safety_norm_m, 0, 1);
+    x_off = |waypoint y| / lateral_norm_m (lateral deviation from the course centre line);
+    y_off = |waypoint altitude - course altitude| / vertical_norm_m (longitudinal-plane
+    deviation); κ = turn_factor for a candidate that turns off the sampling axis, else 1.
+    The paper's weights are 0.2 / 0.4 / 0.4 and its formula adds s_y,offset unweighted (1.0)."""
+
+    w_goal: float = 0.2
+    w_safety: float = 0.4
+    w_x_offset: float = 0.4
+    w_y_offset: float = 1.0
+    turn_factor: float = 1.2
+    safety_norm_m: float = 2.0
+    lateral_norm_m: float = 10.0  # course half-width
+    vertical_norm_m: float = 5.0  # half the course's altitude range
+
+    def __post_init__(self) -> None:
+        if min(self.safety_norm_m, self.lateral_norm_m, self.vertical_norm_m) <= 0:
+            raise ValueError("score normalisation distances must be > 0")
+
+
+def frame_axes(axis_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(forward, lateral, vertical) unit vectors of a sampling frame: lateral = ẑ × forward
+    (east for a north axis), vertical = forward × lateral (down for a level axis)."""
+    a = np.asarray(axis_ned, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    lat = np.cross([0.0, 0.0, 1.0], a)
+    n = np.linalg.norm(lat)
+    lat = np.array([0.0, 1.0, 0.0]) if n < 1e-9 else lat / n
+    return a, lat, np.cross(a, lat)
+
+
+def _pieces_point_dist(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Distance (M, N) from points ``c`` (N, k) to line pieces ``a -> b`` ((M, k) each), by two
+    matrix products (no (M, N, k) temporaries)."""
+    g = b - a
+    ln = np.sqrt(np.einsum("mk,mk->m", g, g))
+    u = g / np.maximum(ln, 1e-12)[:, None]
+    proj = u @ c.T - np.einsum("mk,mk->m", u, a)[:, None]  # (c - a)·u
+    t = np.clip(proj, 0.0, ln[:, None])
+    ac2 = np.einsum("mk,mk->m", a, a)[:, None] - 2.0 * (a @ c.T) + np.einsum("nk,nk->n", c, c)[None, :]
+    return np.sqrt(np.maximum(ac2 - 2.0 * t * proj + t * t, 0.0))
+
+
+class ObstacleModel:
+    """Privileged obstacle knowledge of one scene, laid out for fast candidate checks."""
+
+    def __init__(self, scene: Any, cfg: FeasibilityConfig) -> None:
+        self.cfg = cfg
+        self.course = getattr(scene, "course", None)
+        snap = scene.obstacles_at(0.0)
+        self.scene = scene
+        n_dyn = 0
+        if getattr(scene, "has_dynamic", False):
+            n_dyn = len(scene.constant_velocity.radii_m) + len(scene.random_acceleration.radii_m)
+        self.n_static = len(snap.sphere_radii_m) - n_dyn
+        c, r = snap.sphere_centers_ned_m[: self.n_static], snap.sphere_radii_m[: self.n_static]
+        order = np.argsort(c[:, 0], kind="stable")
+        self.sc, self.sr = c[order], r[order]
+        self.sx = self.sc[:, 0].copy()
+        self.sr_max = float(r.max()) if len(r) else 0.0
+        cxy, cr, ch = snap.cylinder_centers_xy_m, snap.cylinder_radii_m, snap.cylinder_heights_m
+        order = np.argsort(cxy[:, 0], kind="stable")
+        self.cxy, self.cr, self.ch = cxy[order], cr[order], ch[order]
+        self.cx = self.cxy[:, 0].copy()
+        self.cr_max = float(cr.max()) if len(cr) else 0.0
+        self.dr = snap.sphere_radii_m[self.n_static:]
+        self._lattice: dict[int, np.ndarray] = {}
+
+    @property
+    def forest(self) -> bool:
+        return len(self.cr) > 0 and len(self.sr) + len(self.dr) == 0
+
+    # ------------------------------------------------------------------ dynamic prediction
+    def _dyn_at_lattice(self, k: int) -> np.ndarray:
+        c = self._lattice.get(k)
+        if c is None:
+            if len(self._lattice) > 256:
+                for old in sorted(self._lattice)[:128]:
+                    del self._lattice[old]
+            c = self.scene.obstacles_at(k * self.cfg.dyn_dt_s).sphere_centers_ned_m[self.n_static:]
+            self._lattice[k] = c
+        return c
+
+    def dynamic_centers(self, t_s: np.ndarray, subset: np.ndarray | None = None) -> np.ndarray:
+        """Dynamic sphere centres (..., N, 3) at times ``t_s`` (any shape): ``scene.obstacles_at``
+        on a lattice of ``dyn_dt_s``, cached, linearly interpolated in between."""
+        t = np.asarray(t_s, dtype=np.float64)
+        x = t / self.cfg.dyn_dt_s
+        k = np.floor(x + 1e-9).astype(np.int64)
+        k0 = int(k.min())
+        table = np.stack([self._dyn_at_lattice(i) for i in range(k0, int(k.max()) + 2)])  # (K, N, 3)
+        if subset is not None:
+            table = table[:, subset]
+        frac = (x - k)[..., None, None]
+        return (1.0 - frac) * table[k - k0] + frac * table[k - k0 + 1]
+
+    def dynamic_swept_box(self, t0_s: float, t1_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per dynamic sphere, the box (min, max (N, 3)) its centre sweeps over [t0, t1]."""
+        dt = self.cfg.dyn_dt_s
+        ks = range(math.floor(t0_s / dt + 1e-9), math.floor(t1_s / dt + 1e-9) + 2)
+        table = np.stack([self._dyn_at_lattice(i) for i in ks])
+        return table.min(axis=0), table.max(axis=0)
+
+    # ------------------------------------------------------------------ the swept-path test
+    def predicted_path(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
+                       speed_m_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(times (C, J+1) s from now, positions (C, J+1, 3)) of the flight toward each waypoint.
+
+        ``segment``: the straight chord ``p + d·v·τ``. ``response``: the velocity relaxes from
+        ``v0`` to ``v·d`` after ``response_delay_s`` with time constant ``response_tau_s``
+        (the closed-loop response of our controller, measured), so the path bends out of the
+        current motion instead of jumping onto the chord."""
+        cfg = self.cfg
+        tau = (length / speed_m_s)[:, None] * np.linspace(0.0, 1.0, cfg.path_samples + 1)[None, :]
+        u = speed_m_s * d
+        if cfg.path_model == "segment":
+            return tau, p + tau[..., None] * u[:, None, :]
+        dl, tc = cfg.response_delay_s, cfg.response_tau_s
+        s = np.maximum(tau - dl, 0.0)[..., None]
+        early = np.minimum(tau, dl)[..., None]
+        pos = p + early * v0 + s * u[:, None, :] + (v0 - u)[:, None, :] * tc * (1.0 - np.exp(-s / tc))
+        return tau, pos
+
+    def path_clearance(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
+                       t_s: float, speed_m_s: float) -> np.ndarray:
+        """Clearance (C,) of the flight toward waypoints ``p + length·d`` (d unit, (C, 3))."""
+        cfg = self.cfg
+        speed = max(speed_m_s, 0.5)
+        tau, pos = self.predicted_path(p, np.asarray(v0, dtype=np.float64), d, length, speed)
+        C = len(d)
+        chord = pos[:, [0, -1]] if cfg.path_model == "segment" else pos  # static: one exact piece
+        J1 = chord.shape[1]
+        a, b = chord[:, :-1].reshape(-1, 3), chord[:, 1:].reshape(-1, 3)
+        lo, hi = pos.reshape(-1, 3).min(axis=0), pos.reshape(-1, 3).max(axis=0)
+        best = np.full(C, np.inf)
+        pad = _BROAD_PAD_M
+        if len(self.sr):
+            i0, i1 = np.searchsorted(self.sx, (lo[0] - pad - self.sr_max, hi[0] + pad + self.sr_max))
+            c, r = self.sc[i0:i1], self.sr[i0:i1]
+            near = np.all((c > lo - pad - r[:, None]) & (c < hi + pad + r[:, None]), axis=1)
+            if near.any():
+                dist = _pieces_point_dist(a, b, c[near]) - r[near]
+                best = dist.min(axis=1).reshape(C, J1 - 1).min(axis=1)
+        if len(self.cr):
+            i0, i1 = np.searchsorted(self.cx, (lo[0] - pad - self.cr_max, hi[0] + pad + self.cr_max))
+            c, r, h = self.cxy[i0:i1], self.cr[i0:i1], self.ch[i0:i1]
+            near = np.all((c > lo[:2] - pad - r[:, None]) & (c < hi[:2] + pad + r[:, None]), axis=1)
+            if near.any():
+                dist = _pieces_point_dist(a[:, :2], b[:, :2], c[near]) - r[near]
+                # a piece entirely above a trunk's top clears it by the height difference
+                above = np.minimum(-a[:, 2], -b[:, 2])[:, None] - h[near][None, :]
+                dist = np.where(above > 0, np.hypot(np.maximum(dist, 0.0), above), dist)
+                best = np.minimum(best, dist.min(axis=1).reshape(C, J1 - 1).min(axis=1))
+        if len(self.dr):
+            best = np.minimum(best, self._dynamic_clearance(pos, t_s + tau, lo, hi))
+        best = best - cfg.vehicle_radius_m
+        if cfg.include_bounds and self.course is not None:
+            best = np.minimum(best, self.bounds_clearance(pos))
+        return best
+
+    def _dynamic_clearance(self, pos: np.ndarray, t_abs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Interval by interval: vehicle and obstacle both move linearly between samples, so the
+        closest approach is the distance of the relative segment to the origin (exact)."""
+        pad = _BROAD_PAD_M
+        cmin, cmax = self.dynamic_swept_box(float(t_abs.min()), float(t_abs.max()))
+        r = self.dr
+        near = np.flatnonzero(np.all((cmax > lo - pad - r[:, None]) & (cmin < hi + pad + r[:, None]), axis=1))
+        if len(near) == 0:
+            return np.full(len(pos), np.inf)
+        cen, r = self.dynamic_centers(t_abs, near), r[near]  # (C, J+1, N, 3)
+        e = pos[:, :-1, None, :] - cen[:, :-1]  # (C, J, N, 3) relative at interval start
+        g = pos[:, 1:, None, :] - cen[:, 1:] - e
+        gg = np.einsum("cjnk,cjnk->cjn", g, g)
+        s = np.clip(-np.einsum("cjnk,cjnk->cjn", e, g) / np.maximum(gg, 1e-12), 0.0, 1.0)
+        q = e + s[..., None] * g
+        return (np.sqrt(np.einsum("cjnk,cjnk->cjn", q, q)) - r).min(axis=(1, 2))
+
+    def bounds_clearance(self, pos: np.ndarray) -> np.ndarray:
+        """Distance (C,) from the sampled paths (C, J+1, 3) to the side walls, ground and ceiling,
+        minus the vehicle radius. The x faces are not walls to the planner: waypoints may lie
+        past the goal."""
+        b = self.course
+        y, alt = pos[..., 1], -pos[..., 2]
+        m = np.minimum(np.minimum(y - b.y_min_m, b.y_max_m - y), np.minimum(alt - b.alt_min_m, b.alt_max_m - alt))
+        return m.min(axis=1) - self.cfg.vehicle_radius_m
+
+
+def score_candidates(p: np.ndarray, d: np.ndarray, length: np.ndarray, clearance: np.ndarray,
+                     axis: np.ndarray, goal_ned: np.ndarray, course_alt_m: float,
+                     cfg: ScoreConfig) -> np.ndarray:
+    """The paper's weighted score (C,) for candidate segments (see :class:`ScoreConfig`)."""
+    w = p + d * length[:, None]
+    g = goal_ned - p
+    g = g / max(float(np.linalg.norm(g)), 1e-9)
+    s_goal = 0.5 * (1.0 + d @ g)
+    s_safety = np.clip(clearance / cfg.safety_norm_m, 0.0, 1.0)
+    x_off = np.abs(w[:, 1]) / cfg.lateral_norm_m
+    y_off = np.abs(-w[:, 2] - course_alt_m) / cfg.vertical_norm_m
+    turning = d @ axis < math.cos(1e-6)
+    kappa = np.where(turning, cfg.turn_factor, 1.0)
+    return (cfg.w_goal * s_goal + cfg.w_safety * s_safety + cfg.w_x_offset * (1.0 - x_off)
+            - cfg.w_y_offset * kappa * y_off)
+
+
+def relax_and_select(clearance: np.ndarray, score: np.ndarray, cfg: FeasibilityConfig) -> tuple[int, float, int]:
+    """(index, margin used, relaxation steps): the best-scoring candidate whose clearance exceeds
+    the margin, relaxing it by ``relax_step_m`` until one does."""
+    best = float(clearance.max())
+    k = 0 if best > cfg.d_safety_m else int(math.floor((cfg.d_safety_m - best) / cfg.relax_step_m))
+    k = max(k - 1, 0)  # start one step early: guards against rounding in the floor above
+    while k <= cfg.max_relax_steps:
+        margin = cfg.d_safety_m - k * cfg.relax_step_m
+        feasible = clearance > margin
+        if feasible.any():
+            return int(np.argmax(np.where(feasible, score, -np.inf))), margin, k
+        k += 1
+    return int(np.argmax(clearance)), cfg.d_safety_m - cfg.max_relax_steps * cfg.relax_step_m, cfg.max_relax_steps
+
+
+@dataclass
+class Evaluation:
+    """One planning decision, kept on the expert as ``last`` for tests, plots and debugging."""
+
+    waypoints_ned_m: np.ndarray  # (C, 3)
+    clearance_m: np.ndarray  # (C,)
+    score: np.ndarray  # (C,)
+    index: int = -1
+    margin_m: float = math.nan
+    relax_steps: int = 0
+
+
+class CandidateExpert:
+    """Base of SPS and the grid: subclasses provide :meth:`waypoints`; everything else is shared."""
+
+    name = "candidate"
+
+    def __init__(self, feasibility: FeasibilityConfig, score: ScoreConfig, axis: str,
+                 launch_accel_m_s2: float) -> None:
+        if axis not in ("course", "velocity"):
+            raise ValueError(f"axis must be 'course' or 'velocity', got {axis!r}")
+        self.feas, self.score_cfg, self.axis_mode = feasibility, score, axis
+        self.launch_accel_m_s2 = launch_accel_m_s2
+        self.model: ObstacleModel | None = None
+        self.v_set_m_s = 0.0
+        self.last: Evaluation | None = None
+
+    # subclasses ------------------------------------------------------------------
+    def waypoints(self, p: np.ndarray, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        raise NotImplementedError
+
+    def vertical_allowed(self) -> bool:
+        return True
+
+    # shared ----------------------------------------------------------------------
+    def reset(self, scene: Any, v_set_m_s: float) -> None:
+        if not v_set_m_s > 0:
+            raise ValueError(f"v_set_m_s must be > 0, got {v_set_m_s}")
+        self.model = ObstacleModel(scene, self.feas)
+        self.v_set_m_s = float(v_set_m_s)
+        self.last = None
+
+    def sampling_axis(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
+        if self.axis_mode == "velocity":
+            v = np.asarray(vel_ned_m_s, dtype=np.float64)
+            if np.linalg.norm(v[:2]) > 1.0:
+                return v / np.linalg.norm(v)
+        return np.array([1.0, 0.0, 0.0])
+
+    def commanded_speed(self, obs: Observation) -> float:
+        return min(self.v_set_m_s, 1.0 + self.launch_accel_m_s2 * obs.nav_t_s)
+
+    def evaluate(self, obs: Observation, waypoints_ned_m: np.ndarray) -> Evaluation:
+        """Clearance and score of arbitrary waypoints from the observed state."""
+        if self.model is None:
+            raise RuntimeError(f"{self.name}: reset(scene, v_set) must be called before act/evaluate")
+        p = np.asarray(obs.state.pos_ned_m, dtype=np.float64)
+        wp = np.asarray(waypoints_ned_m, dtype=np.float64).reshape(-1, 3)
+        seg = wp - p
+        length = np.linalg.norm(seg, axis=1)
+        d = seg / np.maximum(length, 1e-9)[:, None]
+        speed = max(self.commanded_speed(obs), self.feas_speed_floor())
+        clear = self.model.path_clearance(p, np.asarray(obs.state.vel_ned_m_s, dtype=np.float64), d, length,
+                                          obs.t_s, speed)
+        axis = self.sampling_axis(np.asarray(obs.state.vel_ned_m_s))
+        goal = np.array([max(obs.goal_x_m, p[0] + float(length.max())), 0.0, -obs.hold_alt_m])
+        sc = score_candidates(p, d, length, clear, axis, goal, obs.hold_alt_m, self.score_cfg)
+        return Evaluation(wp, clear, sc)
+
+    def feas_speed_floor(self) -> float:
+        return 1.0
+
+    def act(self, obs: Observation) -> Command:
+        t0 = time.perf_counter()
+        p = np.asarray(obs.state.pos_ned_m, dtype=np.float64)
+        axes = frame_axes(self.sampling_axis(np.asarray(obs.state.vel_ned_m_s)))
+        ev = self.evaluate(obs, self.waypoints(p, axes))
+        ev.index, ev.margin_m, ev.relax_steps = relax_and_select(ev.clearance_m, ev.score, self.feas)
+        self.last = ev
+        d = ev.waypoints_ned_m[ev.index] - p
+        d = d / max(float(np.linalg.norm(d)), 1e-9)
+        v = self.commanded_speed(obs) * d
+        if not self.vertical_allowed():  # xy-only: fly the horizontal direction, hold the course altitude
+            h = d[:2] / max(float(np.linalg.norm(d[:2])), 1e-9) * self.commanded_speed(obs)
+            return Command((float(h[0]), float(h[1]), math.nan), hold_alt_m=obs.hold_alt_m,
+                           plan_time_s=time.perf_counter() - t0)
+        return Command((float(v[0]), float(v[1]), float(v[2])), plan_time_s=time.perf_counter() - t0)
+
+
+class StraightLine:
+    """Flies +x at v_set holding the course altitude: a test dummy and a lower bound."""
+
+    name = "straight"
+
+    def __init__(self, **_: Any) -> None:
+        self.v_set_m_s = 0.0
+
+    def reset(self, scene: Any, v_set_m_s: float) -> None:
+        self.v_set_m_s = float(v_set_m_s)
+
+    def act(self, obs: Observation) -> Command:
+        return Command((self.v_set_m_s, 0.0, math.nan), hold_alt_m=obs.hold_alt_m)

@@ -1,0 +1,90 @@
+"""Spherical Principal Search (SPS), the paper's expert ("Efficient Expert Policy").
+
+Waypoints lie on the sphere of radius ``r = v_set`` (metres: the distance flown in one second)
+centred on the vehicle, in spherical coordinates about the sampling axis (the course direction
++x by default):
+
+    x = r cos φ,   y = r sin φ cos θ,   z = r sin φ sin θ           (paper, eq. coord_transform)
+
+with φ ∈ [0, π/15] in ``n_per_direction`` = n/2 = 8 evenly spaced steps along each principal
+direction θ ∈ {-π/2, 0, π/2, π} for sphere scenes and θ ∈ {0, π} for the forest (32 and 16
+waypoints). φ = 0 (straight ahead) is the first sample of every direction, so the 32 waypoints
+hold 29 distinct directions; φ ∈ [-π/15, π/15] of the paper is covered because θ and θ + π are
+mirror images. Feasibility, scoring and margin relaxation are shared with the grid baseline
+(:mod:`policy.experts.common`). The command is ``v_set`` times the unit vector to the chosen
+waypoint; with ``directions="xy"`` (the student's xy-only output) the up/down directions are
+dropped and the course altitude is held instead.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from policy.experts.common import CandidateExpert, FeasibilityConfig, ScoreConfig, frame_axes
+
+__all__ = ["SpsConfig", "SpsExpert", "sps_angles", "sps_waypoints"]
+
+THETAS_SPHERES = (-math.pi / 2, 0.0, math.pi / 2, math.pi)
+THETAS_FOREST = (0.0, math.pi)
+
+
+@dataclass(frozen=True)
+class SpsConfig:
+    phi_max_rad: float = math.pi / 15
+    n_per_direction: int = 8  # n/2 in the paper
+    directions: str = "paper"  # "paper": up/down/left/right for spheres, left/right in forest; "xy": left/right always
+    axis: str = "course"  # sampling axis: "course" (+x) or "velocity" (current velocity)
+    radius_m: float | None = None  # None: v_set (the paper)
+    launch_accel_m_s2: float = math.inf  # commanded-speed ramp from hover (inf: step to v_set)
+    feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
+    score: ScoreConfig = field(default_factory=ScoreConfig)
+
+    def __post_init__(self) -> None:
+        if self.directions not in ("paper", "xy"):
+            raise ValueError(f"directions must be 'paper' or 'xy', got {self.directions!r}")
+        if self.n_per_direction < 1 or not 0 < self.phi_max_rad < math.pi / 2:
+            raise ValueError("n_per_direction must be >= 1 and phi_max_rad in (0, π/2)")
+        if self.radius_m is not None and not self.radius_m > 0:
+            raise ValueError(f"radius_m must be > 0, got {self.radius_m}")
+
+
+def sps_angles(cfg: SpsConfig, forest: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(φ, θ) of every waypoint, direction-major: θ outer, φ = 0 .. φ_max inner."""
+    thetas = THETAS_FOREST if forest or cfg.directions == "xy" else THETAS_SPHERES
+    phis = np.linspace(0.0, cfg.phi_max_rad, cfg.n_per_direction)
+    return np.tile(phis, len(thetas)), np.repeat(np.asarray(thetas), len(phis))
+
+
+def sps_waypoints(pos_ned_m: np.ndarray, radius_m: float, phi: np.ndarray, theta: np.ndarray,
+                  axis_ned: np.ndarray = np.array([1.0, 0.0, 0.0])) -> np.ndarray:
+    """Waypoints (C, 3): the paper's transform in the (forward, lateral, vertical) frame of ``axis_ned``."""
+    fwd, lat, vert = frame_axes(axis_ned)
+    local = np.stack([np.cos(phi), np.sin(phi) * np.cos(theta), np.sin(phi) * np.sin(theta)], axis=1)
+    return np.asarray(pos_ned_m, dtype=np.float64) + radius_m * (local @ np.stack([fwd, lat, vert]))
+
+
+class SpsExpert(CandidateExpert):
+    name = "sps"
+
+    def __init__(self, cfg: SpsConfig = SpsConfig()) -> None:
+        super().__init__(cfg.feasibility, cfg.score, cfg.axis, cfg.launch_accel_m_s2)
+        self.cfg = cfg
+        self._phi = self._theta = np.zeros(0)
+
+    def reset(self, scene, v_set_m_s: float) -> None:
+        super().reset(scene, v_set_m_s)
+        self._phi, self._theta = sps_angles(self.cfg, self.model.forest)
+        self._local = np.stack([np.cos(self._phi), np.sin(self._phi) * np.cos(self._theta),
+                                np.sin(self._phi) * np.sin(self._theta)], axis=1)
+
+    @property
+    def radius_m(self) -> float:
+        return self.cfg.radius_m if self.cfg.radius_m is not None else self.v_set_m_s
+
+    def vertical_allowed(self) -> bool:
+        return self.cfg.directions == "paper" and not self.model.forest
+
+    def waypoints(self, p: np.ndarray, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        return p + self.radius_m * (self._local @ np.stack(axes))

@@ -1,0 +1,157 @@
+"""Expert planners: SPS geometry, feasibility, margin relaxation, shared scoring, sweep helpers."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from policy.experts import GridExpert, SpsConfig, SpsExpert, make_policy
+from policy.experts.common import FeasibilityConfig, relax_and_select
+from policy.experts.sps import sps_angles, sps_waypoints
+from policy.interface import Observation
+from policy.sweep import wilson_interval
+from sitl.msgs import VehicleState
+from sitl.world import Scene, StaticSpheres
+
+V_SET = 10.0
+POS = (10.0, 0.0, -3.0)
+
+
+def _obs(pos=POS, vel=(V_SET, 0.0, 0.0), t_s=5.0) -> Observation:
+    st = VehicleState(int(t_s * 1e6), pos, vel, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    return Observation(t_s, t_s, st, V_SET, 60.0, 3.0)
+
+
+def _scene(centers, radii) -> Scene:
+    return Scene(kind="static", static=StaticSpheres(np.asarray(centers, float).reshape(-1, 3), np.asarray(radii, float)))
+
+
+def test_that_the_32_sps_waypoints_lie_on_the_sphere_at_the_stated_angles():
+    phi, theta = sps_angles(SpsConfig(), forest=False)
+    assert len(phi) == 32
+    wp = sps_waypoints(np.array(POS), V_SET, phi, theta)
+    rel = wp - np.array(POS)
+    np.testing.assert_allclose(np.linalg.norm(rel, axis=1), V_SET, atol=1e-9)
+    # polar angle from the course axis (+x) is phi, 8 evenly spaced in [0, pi/15] per direction
+    np.testing.assert_allclose(np.arccos(rel[:, 0] / V_SET), phi, atol=1e-7)
+    for th in (-math.pi / 2, 0.0, math.pi / 2, math.pi):
+        sel = np.isclose(theta, th)
+        assert sel.sum() == 8
+        np.testing.assert_allclose(phi[sel], np.linspace(0.0, math.pi / 15, 8), atol=1e-12)
+        off = rel[sel][1:]  # phi > 0: azimuth = theta in the (y, z) plane, y = r sin phi cos theta
+        np.testing.assert_allclose(off[:, 1], V_SET * np.sin(phi[sel][1:]) * math.cos(th), atol=1e-9)
+        np.testing.assert_allclose(off[:, 2], V_SET * np.sin(phi[sel][1:]) * math.sin(th), atol=1e-9)
+    # the forest uses left/right only: 16 waypoints, all level
+    phi_f, theta_f = sps_angles(SpsConfig(), forest=True)
+    assert len(phi_f) == 16 and set(np.round(theta_f, 9)) == {0.0, round(math.pi, 9)}
+    assert np.allclose(sps_waypoints(np.array(POS), V_SET, phi_f, theta_f)[:, 2], POS[2])
+
+
+def test_that_a_sphere_on_the_straight_path_blocks_the_straight_candidates_and_the_choice_clears_it():
+    centre, radius = np.array([18.0, 0.0, -3.0]), 0.4  # 8 m ahead on the course line
+    pol = SpsExpert(SpsConfig(feasibility=FeasibilityConfig(path_model="segment")))
+    pol.reset(_scene(centre, [radius]), V_SET)
+    cmd = pol.act(_obs())
+    ev = pol.last
+    rel = ev.waypoints_ned_m - np.array(POS)
+    straight = np.isclose(np.linalg.norm(rel[:, 1:], axis=1), 0.0)
+    assert straight.sum() == 4
+    margin = pol.feas.d_safety_m
+    # the chord passes through the centre: clearance = -(radius + vehicle radius)
+    np.testing.assert_allclose(ev.clearance_m[straight], -(radius + 0.15), atol=1e-9)
+    assert not np.any(ev.clearance_m[straight] > margin)
+    assert ev.relax_steps == 0 and ev.clearance_m[ev.index] > margin
+    d = np.asarray(cmd.vel_ned_m_s)
+    assert math.isclose(np.linalg.norm(d), V_SET, rel_tol=1e-9)
+    # the chosen chord, checked independently: closest approach to the centre > r + vehicle + margin
+    u = d / np.linalg.norm(d)
+    s = np.clip(np.dot(centre - np.array(POS), u), 0.0, V_SET)
+    closest = np.linalg.norm(np.array(POS) + s * u - centre)
+    assert closest > radius + 0.15 + margin
+
+
+def test_that_with_every_candidate_blocked_the_margin_relaxes_in_0_2_m_steps():
+    clear = np.array([-0.35, -0.9, -0.05, -2.0])
+    score = np.array([3.0, 5.0, 1.0, 9.0])
+    cfg = FeasibilityConfig(d_safety_m=0.5)
+    idx, margin, steps = relax_and_select(clear, score, cfg)
+    # 0.5, 0.3, 0.1, -0.1 fail for max clearance -0.05; -0.1 is the first that admits it
+    assert steps == 3 and math.isclose(margin, 0.5 - 3 * 0.2, abs_tol=1e-12) and idx == 2
+    idx, margin, steps = relax_and_select(clear, score, FeasibilityConfig(d_safety_m=0.5, relax_step_m=0.2))
+    clear2 = np.array([-0.35, -0.36])
+    idx, margin, steps = relax_and_select(clear2, np.array([0.0, 1.0]), cfg)  # -0.5 admits both: best score
+    assert steps == 5 and math.isclose(margin, -0.5, abs_tol=1e-12) and idx == 1
+    # a whole wall of spheres across the course: the expert relaxes and still commands v_set
+    ys, zs = np.meshgrid(np.arange(-10, 10.5, 1.0), np.arange(0.0, 10.5, 1.0))
+    wall = np.column_stack([np.full(ys.size, 14.0), ys.ravel(), -zs.ravel()])
+    pol = SpsExpert()
+    pol.reset(_scene(wall, np.full(len(wall), 0.8)), V_SET)
+    cmd = pol.act(_obs())
+    ev = pol.last
+    assert ev.clearance_m.max() <= pol.feas.d_safety_m and ev.relax_steps >= 1
+    expect = pol.feas.d_safety_m - 0.2 * ev.relax_steps
+    assert math.isclose(ev.margin_m, expect, abs_tol=1e-12)
+    assert ev.clearance_m.max() > ev.margin_m and not np.any(ev.clearance_m > ev.margin_m + 0.2)
+    assert math.isclose(np.linalg.norm(cmd.vel_ned_m_s), V_SET, rel_tol=1e-9)
+
+
+def test_that_grid_and_sps_score_the_same_candidate_identically():
+    rng = np.random.default_rng(7)
+    centers = np.column_stack([rng.uniform(12, 30, 40), rng.uniform(-6, 6, 40), -rng.uniform(0.5, 8, 40)])
+    scene = _scene(centers, rng.uniform(0.1, 1.2, 40))
+    sps, grid = SpsExpert(), GridExpert()
+    sps.reset(scene, V_SET)
+    grid.reset(scene, V_SET)
+    obs = _obs(vel=(8.0, 1.0, -0.5))
+    sps.act(obs)
+    grid.act(obs)
+    # the same waypoints through both experts' evaluation: one grid cell, all SPS waypoints
+    probe = np.vstack([sps.last.waypoints_ned_m, grid.last.waypoints_ned_m[[0, 77, 136, 255]]])
+    a, b = sps.evaluate(obs, probe), grid.evaluate(obs, probe)
+    np.testing.assert_array_equal(a.clearance_m, b.clearance_m)
+    np.testing.assert_array_equal(a.score, b.score)
+    np.testing.assert_array_equal(sps.last.score, a.score[:32])
+    assert len(grid.last.waypoints_ned_m) == 256
+
+
+def test_that_the_registry_builds_policies_by_name_and_refuses_unknown_options():
+    p = make_policy("sps", directions="xy", d_safety_m=0.3, w_goal=0.1)
+    assert p.cfg.directions == "xy" and p.cfg.feasibility.d_safety_m == 0.3 and p.cfg.score.w_goal == 0.1
+    assert make_policy("grid").cfg.n == 16 and make_policy("vitfly", seed=3).seed == 3
+    with pytest.raises(ValueError, match="no option"):
+        make_policy("sps", nonsense=1)
+    with pytest.raises(ValueError, match="unknown policy"):
+        make_policy("astar")
+    with pytest.raises(ValueError, match="directions"):
+        SpsConfig(directions="diagonal")
+
+
+def test_that_xy_directions_hold_the_course_altitude():
+    pol = make_policy("sps", directions="xy")
+    pol.reset(_scene([[16.0, 0.0, -3.0]], [0.8]), V_SET)
+    cmd = pol.act(_obs())
+    assert math.isnan(cmd.vel_ned_m_s[2]) and cmd.hold_alt_m == 3.0
+    assert math.isclose(math.hypot(*cmd.vel_ned_m_s[:2]), V_SET, rel_tol=1e-9)
+
+
+def test_that_dynamic_obstacles_are_predicted_along_the_path():
+    from sitl.world import ConstantVelocitySpheres
+
+    # a sphere 10 m ahead moving across the course at 5 m/s: now 5 m to the side, on the line in 1 s
+    cv = ConstantVelocitySpheres(np.array([[20.0, -5.0, -3.0]]), np.array([[0.0, 5.0, 0.0]]), np.array([0.5]))
+    scene = Scene(kind="mixed", constant_velocity=cv)
+    pol = SpsExpert(SpsConfig(feasibility=FeasibilityConfig(path_model="segment")))
+    pol.reset(scene, V_SET)
+    ev = pol.evaluate(_obs(pos=(10.0, 0.0, -3.0), t_s=0.0), np.array([[20.0, 0.0, -3.0]]))
+    assert ev.clearance_m[0] < 0.0  # they meet at (20, 0) at t = 1 s
+    static_view = pol.model.dynamic_centers(np.array([0.0]))[0, 0]
+    assert np.linalg.norm(static_view - np.array([20.0, -5.0, -3.0])) < 1e-9  # now it is 5 m away
+
+
+def test_that_the_wilson_interval_matches_the_closed_form():
+    lo, hi = wilson_interval(45, 50)
+    assert math.isclose(lo, 0.7864, abs_tol=1e-3) and math.isclose(hi, 0.9565, abs_tol=1e-3)
+    assert wilson_interval(0, 10)[0] == 0.0 and math.isclose(wilson_interval(10, 10)[1], 1.0)
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
