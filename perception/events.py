@@ -26,6 +26,12 @@ libraries read (``x``, ``y``, ``t``, ``p``): ``x``/``y`` uint16 pixel column/row
 
 Window convention: an event at exactly a frame time t1 belongs to the step (t0, t1], so a
 control window (t_a, t_b] gets every event of the steps ending in it.
+
+Backends: ``"numba"`` (default, :mod:`perception.event_kernels`: one compiled pass; the BEM
+count path skips the logarithm for pixels that cannot cross a level) and ``"numpy"`` (the
+vectorised reference). Both give the same events, bit for bit, from the same log frames
+(tests/unit/test_events_bem.py); from gray frames the numba count path takes its logarithm
+with libm instead of numpy's, which can differ in the last bit.
 """
 from __future__ import annotations
 
@@ -70,11 +76,16 @@ def to_tonic(events: np.ndarray) -> np.ndarray:
     return out
 
 
+BACKENDS = ("numba", "numpy")
+
+
 class EventSimulator:
     """Stateful per-pixel event model for one sensor of ``height`` × ``width`` pixels."""
 
-    def __init__(self, cfg: EventConfig, height: int, width: int) -> None:
-        self.cfg, self.height, self.width = cfg, height, width
+    def __init__(self, cfg: EventConfig, height: int, width: int, backend: str = "numba") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"event backend must be one of {BACKENDS}, got {backend!r}")
+        self.cfg, self.height, self.width, self.backend = cfg, height, width, backend
         shape = (height * width,)
         if cfg.threshold_sigma > 0:
             rng = np.random.default_rng(cfg.seed)
@@ -85,7 +96,10 @@ class EventSimulator:
             self.c_neg = np.full(shape, float(cfg.contrast_neg))
         self._c_min = float(min(self.c_pos.min(), self.c_neg.min()))
         self.ref: np.ndarray | None = None
-        self.last_log: np.ndarray | None = None
+        self._last_log: np.ndarray | None = None
+        self._last_gray: np.ndarray | None = None  # set instead of _last_log by the count path
+        self._thr: tuple[np.ndarray, ...] | None = None  # numba count path: I−, I+, exp(C+), exp(−C−)
+        self.fired = 0  # pixels that crossed a level in the last count-path step
         self.last_event_us = np.full(shape, -np.inf)
         self.t_us = 0.0
         self.net_counts = np.zeros(shape, np.int32)  # signed emitted events since the last pop
@@ -96,10 +110,17 @@ class EventSimulator:
 
     def reset_log(self, log_frame: np.ndarray, t_us: float) -> None:
         self.ref = np.array(log_frame, dtype=np.float64).reshape(-1)
-        self.last_log = self.ref.copy()
+        self._last_log, self._last_gray, self._thr = self.ref.copy(), None, None
         self.last_event_us[:] = -np.inf
         self.net_counts[:] = 0
         self.t_us = float(t_us)
+
+    @property
+    def last_log(self) -> np.ndarray | None:
+        """Log intensity (H·W,) float64 of the last frame."""
+        if self._last_log is None and self._last_gray is not None:
+            self._last_log = log_intensity(self._last_gray, self.cfg.log_eps).reshape(-1)
+        return self._last_log
 
     def _check(self, frame: np.ndarray) -> np.ndarray:
         if np.shape(frame) != (self.height, self.width):
@@ -109,7 +130,31 @@ class EventSimulator:
     def step(self, frame: np.ndarray, t_us: float, *, events: bool = True) -> np.ndarray | None:
         """Advance to ``frame`` (gray DN) at ``t_us``; returns this step's events (sorted by t).
         With ``events=False`` only :attr:`net_counts` is updated (the fast BEM path)."""
-        return self.step_log(log_intensity(self._check(frame), self.cfg.log_eps), t_us, events=events)
+        frame = self._check(frame)
+        if self.backend == "numba" and not events and self.cfg.refractory_us == 0.0:
+            return self._count_gray(frame, t_us)
+        return self.step_log(log_intensity(frame, self.cfg.log_eps), t_us, events=events)
+
+    def _count_gray(self, frame: np.ndarray, t_us: float) -> None:
+        from perception.event_kernels import count_step, thresholds
+
+        if self.ref is None:
+            raise ValueError("EventSimulator.step before reset(first_frame, t_us)")
+        t_us = float(t_us)
+        if not t_us > self.t_us:
+            raise ValueError(f"frame time {t_us} us is not after the previous frame ({self.t_us} us)")
+        if self._thr is None:
+            self._thr = tuple(np.empty_like(self.ref) for _ in range(4))
+            thresholds(self.ref, self.c_pos, self.c_neg, float(self.cfg.log_eps), *self._thr)
+        gray = np.ascontiguousarray(frame).reshape(-1)
+        self.fired = count_step(gray, self.ref, self.c_pos, self.c_neg, float(self.cfg.log_eps), *self._thr,
+                                self.net_counts)
+        if self._last_gray is None or self._last_gray.dtype != gray.dtype:
+            self._last_gray = np.empty_like(gray)
+        np.copyto(self._last_gray, gray)  # into a kept buffer: no allocation per frame
+        self._last_log = None
+        self.t_us = t_us
+        return None
 
     def step_log(self, log_frame: np.ndarray, t_us: float, *, events: bool = True) -> np.ndarray | None:
         if self.ref is None or self.last_log is None:
@@ -118,18 +163,41 @@ class EventSimulator:
         if not t_us > self.t_us:
             raise ValueError(f"frame time {t_us} us is not after the previous frame ({self.t_us} us)")
         lnew = np.asarray(log_frame, dtype=np.float64).reshape(-1)
-        ref, lp = self.ref, self.last_log
+        if lnew.shape != self.ref.shape:
+            raise ValueError(f"log frame has {lnew.size} pixels, sensor {self.ref.size}")
+        lp = self.last_log
+        self._thr = None  # the count path's thresholds are recomputed from ref when next used
+        if self.backend == "numba":
+            return self._step_numba(lnew, lp, t_us, events)
+        ref = self.ref
         d = lnew - ref
         # Only these pixels can cross a level (a hair conservative; the exact test is in _fire).
         act = np.flatnonzero(np.abs(d) >= self._c_min * (1.0 - 1e-9))
         ev = None
         if len(act):
             ev = self._fire(act, d[act], lnew[act], lp[act], ref[act], t_us, events)
-        self.last_log = lnew
+        self._last_log, self._last_gray = lnew, None
         self.t_us = t_us
         if not events:
             return None
         return ev if ev is not None else np.empty(0, EVENT_DTYPE)
+
+    def _step_numba(self, lnew: np.ndarray, lp: np.ndarray, t_us: float, events: bool) -> np.ndarray | None:
+        from perception.event_kernels import event_step
+
+        lnew = np.ascontiguousarray(lnew)
+        pix, t, p = event_step(lnew, np.ascontiguousarray(lp), self.ref, self.c_pos, self.c_neg, self.t_us,
+                               t_us, float(self.cfg.refractory_us), self.last_event_us, self.net_counts)
+        self._last_log, self._last_gray = lnew.copy(), None
+        self.t_us = t_us
+        if not events:
+            return None
+        out = np.empty(len(t), EVENT_DTYPE)
+        out["x"] = pix % self.width
+        out["y"] = pix // self.width
+        out["t"] = t
+        out["p"] = p
+        return out
 
     def _fire(self, act, d, ln, lp, r, t_us, want_events):
         up = d > 0

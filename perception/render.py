@@ -9,13 +9,26 @@ Output (:class:`RenderedFrame`), for a camera :class:`~perception.camera.CameraC
 - ``object_id`` (H, W) int32: -1 ground or sky, ``0..N-1`` the sphere index in the
   :class:`~sitl.world.scene.ObstacleSnapshot` order, ``N..N+M-1`` the cylinders.
 
-Geometry is exact (see :mod:`perception.raycast` and :mod:`perception.raycast_cyl`): one ray through every pixel centre, the
-nearest of ground plane (z = 0), spheres and vertical cylinders. Shading is
-:mod:`perception.texture`. Rendering is a pure function of (snapshot, pose): the same inputs give
-bit-identical frames.
+Geometry is exact (see :mod:`perception.raycast` and :mod:`perception.raycast_cyl`): one ray
+through every pixel centre, the nearest of ground plane (z = 0), spheres and vertical
+cylinders. Shading is :mod:`perception.texture`. Rendering is a pure function of (snapshot,
+pose): the same inputs give bit-identical frames.
+
+Two backends compute the same image:
+- ``"numba"`` (default): :mod:`perception.render_kernels`, one compiled pass per frame into
+  preallocated buffers (5–7× the numpy path on one core, tools/bench perception);
+- ``"numpy"``: the vectorised reference (candidate pixels + ``np.minimum.at`` z-buffer), kept
+  for the tests and as the benchmark's baseline.
+They agree to float32 rounding: depth within 1e-4 m and gray within 0.05 DN, except silhouette
+pixels whose centre ray grazes an obstacle (tests/unit/test_render_kernels.py).
+
+Buffers: ``render*(…, out=frame)`` renders into an existing :class:`RenderedFrame` of the right
+shape (the sensor head's hot path: no allocation per frame); without ``out`` each call returns
+fresh arrays the caller may keep.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -27,37 +40,11 @@ from perception.raycast_cyl import cylinder_hits
 from perception.texture import TextureConfig, object_base, object_table, shade
 from sitl.world.scene import ObstacleSnapshot, Scene
 
-__all__ = ["RenderedFrame", "Renderer", "to_uint8"]
+__all__ = ["RenderedFrame", "Renderer", "to_uint8", "BACKENDS"]
+
+BACKENDS = ("numba", "numpy")
 
 F = np.float32
-
-
-def _keep_heap_pages() -> None:
-    """Stop glibc returning every freed numpy temporary to the OS.
-
-    A frame allocates dozens of 0.1–3 MB temporaries. With glibc's defaults each is a fresh
-    mmap (or the heap top is trimmed after it), so every frame page-faults all of its memory
-    back in, which measured 2–2.5× slower (320×240: ~120 fps vs ~300 fps). Raising
-    M_MMAP_THRESHOLD / M_TRIM_THRESHOLD keeps those pages in the process heap. Process-wide,
-    Linux/glibc only, silently skipped elsewhere; the environment variables
-    MALLOC_MMAP_THRESHOLD_ / MALLOC_TRIM_THRESHOLD_ take precedence when set.
-    """
-    import ctypes
-    import os
-    import sys
-
-    if not sys.platform.startswith("linux") or "MALLOC_MMAP_THRESHOLD_" in os.environ:
-        return
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        m_trim_threshold, m_mmap_threshold = -1, -3
-        libc.mallopt(m_mmap_threshold, 32 * 1024 * 1024)
-        libc.mallopt(m_trim_threshold, 128 * 1024 * 1024)
-    except (OSError, AttributeError):
-        pass
-
-
-_keep_heap_pages()
 
 
 @dataclass(frozen=True)
@@ -71,29 +58,91 @@ def to_uint8(gray: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(gray), 0, 255).astype(np.uint8)
 
 
-class Renderer:
-    """Renders one camera. Precomputes the pixel rays once; ``render*`` is re-entrant."""
+def texture_params(tex: TextureConfig, depth_max_m: float) -> np.ndarray:
+    """The kernel's texture vector (order: :data:`perception.render_kernels.TEX_PARAMS`)."""
+    sun = np.asarray(tex.sun_dir_ned, dtype=np.float64)
+    sun = sun / np.linalg.norm(sun)
+    fog_start = tex.fog_start_fraction * depth_max_m
+    return np.array([tex.ground_base_dn, tex.ground_amp, 1.0 / tex.ground_period_m, tex.obstacle_amp,
+                     1.0 / tex.obstacle_period_m, tex.sky_horizon_dn, tex.sky_zenith_dn, fog_start,
+                     1.0 / (depth_max_m - fog_start), sun[0], sun[1], sun[2]])
 
-    def __init__(self, camera: CameraConfig = DEFAULT_CAMERA, texture: TextureConfig = TextureConfig()) -> None:
+
+class Renderer:
+    """Renders one camera. Precomputes the pixel rays once; ``render*`` is re-entrant (without
+    ``out``: each call has its own scratch and output arrays)."""
+
+    def __init__(self, camera: CameraConfig = DEFAULT_CAMERA, texture: TextureConfig = TextureConfig(),
+                 backend: str = "numba") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"renderer backend must be one of {BACKENDS}, got {backend!r}")
         self.camera = camera
         self.texture = texture
+        self.backend = backend
         rays = camera.rays_cam()
         self._rays32 = rays.astype(F)
         self._inv_norm = (1.0 / np.sqrt((rays * rays).sum(axis=0))).astype(F)
         self._base_cache: dict[int, np.ndarray] = {}
+        # numba inputs: per-column / per-row normalised coordinates and 1/|ray| (float64).
+        self._xr = (np.arange(camera.width_px) + 0.5 - camera.cx_px) / camera.fx_px
+        self._yr = (np.arange(camera.height_px) + 0.5 - camera.cy_px) / camera.fy_px
+        self._xr32 = self._xr.astype(F)
+        self._tex = texture_params(texture, camera.depth_max_m)
+        self._zbuf = np.empty(camera.width_px * camera.height_px, F)  # scratch, guarded by _zlock
+        self._zlock = threading.Lock()
+
+    def new_frame(self) -> RenderedFrame:
+        """Empty output buffers for ``render*(…, out=)``."""
+        shape = (self.camera.height_px, self.camera.width_px)
+        return RenderedFrame(np.empty(shape, F), np.empty(shape, F), np.empty(shape, np.int32))
 
     def render(self, scene: Scene, pos_ned_m: Sequence[float], q_frd_to_ned: Sequence[float],
-               t_s: float) -> RenderedFrame:
+               t_s: float, out: RenderedFrame | None = None) -> RenderedFrame:
         """Frame seen from the vehicle CG pose at simulated time ``t_s`` (dynamic obstacles)."""
-        return self.render_snapshot(scene.obstacles_at(t_s), camera_pose(self.camera, pos_ned_m, q_frd_to_ned))
+        return self.render_snapshot(scene.obstacles_at(t_s), camera_pose(self.camera, pos_ned_m, q_frd_to_ned), out)
 
     def _bases(self, n: int) -> np.ndarray:
         b = self._base_cache.get(n)
         if b is None:
-            b = self._base_cache[n] = object_base(n)
+            b = self._base_cache[n] = object_base(n).astype(np.float64)
         return b
 
-    def render_snapshot(self, snap: ObstacleSnapshot, pose: CameraPose) -> RenderedFrame:
+    def render_snapshot(self, snap: ObstacleSnapshot, pose: CameraPose,
+                        out: RenderedFrame | None = None) -> RenderedFrame:
+        if self.backend == "numpy":
+            frame = self._render_numpy(snap, pose)
+            if out is None:
+                return frame
+            for a, b in ((out.depth_m, frame.depth_m), (out.gray, frame.gray), (out.object_id, frame.object_id)):
+                a[...] = b
+            return out
+        from perception.render_kernels import render_frame
+
+        cam = self.camera
+        if out is None:
+            out = self.new_frame()
+        elif out.depth_m.shape != (cam.height_px, cam.width_px):
+            raise ValueError(f"out frame shape {out.depth_m.shape} != camera ({cam.height_px}, {cam.width_px})")
+        r_nc = np.ascontiguousarray(pose.r_ned_from_cam, dtype=np.float64)
+        o = np.ascontiguousarray(pose.pos_ned_m, dtype=np.float64)
+        centers = np.ascontiguousarray(snap.sphere_centers_ned_m, dtype=np.float64).reshape(-1, 3)
+        c_cam = (centers - o) @ r_nc
+        n_obj = len(snap.sphere_radii_m) + len(snap.cylinder_radii_m)
+        # The kept scratch z-buffer, unless another thread is rendering with it (then a fresh one).
+        mine = self._zlock.acquire(blocking=False)
+        zbuf = self._zbuf if mine else np.empty(cam.width_px * cam.height_px, F)
+        try:
+            render_frame(r_nc, o, c_cam, centers, _f64(snap.sphere_radii_m),
+                         np.ascontiguousarray(snap.cylinder_centers_xy_m, dtype=np.float64).reshape(-1, 2),
+                         _f64(snap.cylinder_radii_m), _f64(snap.cylinder_heights_m), self._bases(n_obj), self._tex,
+                         cam.fx_px, cam.cx_px, cam.cy_px, cam.depth_min_m, cam.depth_max_m, self._xr, self._yr,
+                         self._xr32, self._inv_norm, zbuf, out.depth_m, out.gray, out.object_id)
+        finally:
+            if mine:
+                self._zlock.release()
+        return out
+
+    def _render_numpy(self, snap: ObstacleSnapshot, pose: CameraPose) -> RenderedFrame:
         cam, tex = self.camera, self.texture
         w, h = cam.width_px, cam.height_px
         fx, cx, cy = cam.fx_px, cam.cx_px, cam.cy_px
@@ -123,7 +172,7 @@ class Renderer:
         zbuf = (key >> np.uint64(32)).astype(np.uint32).view(F)
         ids = (key & np.uint64(0xFFFFFFFF)).astype(np.uint32).view(np.int32)
 
-        base = self._bases(n_sph + n_cyl)
+        base = self._bases(n_sph + n_cyl).astype(F)
         table = object_table(sph_off, snap.sphere_radii_m, snap.cylinder_centers_xy_m - o[:2],
                              snap.cylinder_radii_m, o, base, tex)
         idx = (ids + 1).astype(np.intp)  # the ground (id -1) is column 0 of the rolled table
@@ -135,3 +184,7 @@ class Renderer:
         gray = shade(zbuf, rays_w, self._inv_norm, rows, ground, fx, cam.depth_max_m, tex)
         depth = np.clip(zbuf, F(cam.depth_min_m), F(cam.depth_max_m))
         return RenderedFrame(depth.reshape(h, w), gray.reshape(h, w), ids.reshape(h, w))
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64).reshape(-1)

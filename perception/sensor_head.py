@@ -8,6 +8,17 @@ control instant itself) with the BEM of the window ``(t_a, t_b]``. ``n`` comes f
 :mod:`perception.subframes` using the previous window's depth image. With no refractory period
 the events are only counted (no event list is built), which is the fast path; ask for
 ``keep_events=True`` to get them.
+
+Buffers: the intermediate sub-frames are rendered into one scratch frame owned by the head;
+the last one (the control instant) into fresh arrays, so a :class:`SensorOutput` stays valid
+after the next window.
+
+Default sub-frame spacing: adaptive, at most 2.5 px of image motion between rendered frames
+(``SubframeConfig.max_px_per_subframe``). Measured by ``tools/bench perception`` against
+1-px spacing at 17 m/s: 4 px gave a BEM IoU of 0.933 in the static medium scene, 3 px 0.951,
+2.5 px 0.957 (forest ≥ 0.98 at all three); 2.5 px keeps a margin above the 0.95 target.
+Events are synthesised at the native resolution: a half-resolution grayscale would cut the
+rendering by 4× but its BEM, upsampled, cannot agree pixel for pixel with a native one.
 """
 from __future__ import annotations
 
@@ -62,13 +73,22 @@ class SensorHead:
         self.cfg = cfg
         self.renderer = Renderer(cfg.camera, cfg.texture)
         self.events = EventSimulator(cfg.events, cfg.camera.height_px, cfg.camera.width_px)
+        self._rays = cfg.camera.rays_cam()
+        self._scratch = self.renderer.new_frame()
         self._last: VehicleState | None = None
         self._last_depth: np.ndarray | None = None
 
-    def reset(self, scene: Scene, state: VehicleState) -> None:
+    def reset(self, scene: Scene, state: VehicleState) -> SensorOutput:
+        """Start (or restart) at ``state``: the event references are its grayscale. Returns its
+        frame with an all-zero BEM (no window yet) and ``n_subframes`` = 0."""
         frame = self.renderer.render(scene, state.pos_ned_m, state.q_frd_to_ned, state.t_us * 1e-6)
         self.events.reset(frame.gray, float(state.t_us))
         self._last, self._last_depth = state, frame.depth_m
+        bem = np.zeros(frame.depth_m.shape, np.uint8)
+        cam = self.cfg.camera
+        nd, nb = network_input(frame.depth_m, bem, depth_min_m=cam.depth_min_m, depth_max_m=cam.depth_max_m,
+                               size_px=self.cfg.network_size_px)
+        return SensorOutput(state.t_us, frame.depth_m, frame.gray, bem, nd, nb, 0)
 
     def plan(self, state: VehicleState) -> int:
         """Sub-frame count for the window ending at ``state``."""
@@ -78,7 +98,7 @@ class SensorHead:
         for s in (self._last, state):
             v, w = _cam_motion(s)
             flows.append(flow_bound_px_s(self.cfg.camera, v, w, depth_m=self._last_depth,
-                                         extra_speed_m_s=self.cfg.max_obstacle_speed_m_s))
+                                         extra_speed_m_s=self.cfg.max_obstacle_speed_m_s, rays_cam=self._rays))
         return subframe_count(self.cfg.subframes, max(flows), dt_s)
 
     def window(self, scene: Scene, state: VehicleState, *, keep_events: bool = False,
@@ -103,7 +123,7 @@ class SensorHead:
                 pos, q = interpolate_pose(a.pos_ned_m, v0, a.q_frd_to_ned, state.pos_ned_m, v1,
                                           state.q_frd_to_ned, dt_s, tau)
             t_us = a.t_us + tau * (state.t_us - a.t_us)
-            frame = self.renderer.render(scene, pos, q, t_us * 1e-6)
+            frame = self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if i == n else self._scratch)
             ev = self.events.step(frame.gray, t_us, events=keep_events)
             if keep_events and ev is not None:
                 evs.append(ev)

@@ -32,7 +32,7 @@ __all__ = ["SubframeConfig", "flow_bound_px_s", "subframe_count", "interpolate_p
 @dataclass(frozen=True)
 class SubframeConfig:
     mode: str = "adaptive"  # "adaptive" or "fixed"
-    max_px_per_subframe: float = 4.0
+    max_px_per_subframe: float = 2.5  # BEM IoU vs 1-px spacing: see perception.sensor_head
     fixed_count: int = 8
     min_count: int = 1
     max_count: int = 48
@@ -48,15 +48,16 @@ class SubframeConfig:
 
 def flow_bound_px_s(camera: CameraConfig, vel_cam_m_s: Sequence[float], rates_cam_rad_s: Sequence[float],
                     depth_m: np.ndarray | None = None, min_depth_m: float | None = None,
-                    extra_speed_m_s: float = 0.0) -> float:
-    """Upper bound of the image speed (px/s) of any pixel."""
+                    extra_speed_m_s: float = 0.0, rays_cam: np.ndarray | None = None) -> float:
+    """Upper bound of the image speed (px/s) of any pixel. ``rays_cam``: the camera's
+    :meth:`~perception.camera.CameraConfig.rays_cam`, when the caller has it cached."""
     f = camera.fx_px
     rho2 = (camera.cx_px ** 2 + camera.cy_px ** 2) / f ** 2
     vx, vy, vz = (float(v) for v in vel_cam_m_s)
     wx, wy, wz = (float(w) for w in rates_cam_rad_s)
     rot = f * ((1 + rho2) * math.hypot(wx, wy) + math.sqrt(rho2) * abs(wz))
     if depth_m is not None:
-        rays = camera.rays_cam()
+        rays = camera.rays_cam() if rays_cam is None else rays_cam
         z = np.maximum(np.asarray(depth_m, dtype=np.float64).reshape(-1), camera.depth_min_m)
         tu = -vx + rays[0] * vz
         tv = -vy + rays[1] * vz
@@ -77,23 +78,26 @@ def subframe_count(cfg: SubframeConfig, flow_px_s: float, window_s: float) -> in
 
 
 def slerp(q0: Sequence[float], q1: Sequence[float], tau: float) -> tuple[float, float, float, float]:
-    a, b = np.asarray(q0, dtype=np.float64), np.asarray(q1, dtype=np.float64)
-    dot = float(a @ b)
+    """Unit-quaternion spherical interpolation (shortest arc), plain floats (called per sub-frame)."""
+    a = [float(v) for v in q0]
+    b = [float(v) for v in q1]
+    dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
     if dot < 0:
-        b, dot = -b, -dot
+        b, dot = [-v for v in b], -dot
     if dot > 0.9995:
-        q = a + tau * (b - a)
+        q = [x + tau * (y - x) for x, y in zip(a, b)]
     else:
         th = math.acos(dot)
-        q = (math.sin((1 - tau) * th) * a + math.sin(tau * th) * b) / math.sin(th)
-    q = q / np.linalg.norm(q)
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+        sa, sb, st = math.sin((1 - tau) * th), math.sin(tau * th), math.sin(th)
+        q = [(sa * x + sb * y) / st for x, y in zip(a, b)]
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
 def interpolate_pose(p0, v0, q0, p1, v1, q1, dt_s: float, tau: float) -> tuple[np.ndarray, tuple[float, float, float, float]]:
     """Position (Hermite) and attitude (slerp) at fraction ``tau`` of a ``dt_s`` interval."""
-    p0, v0, p1, v1 = (np.asarray(x, dtype=np.float64) for x in (p0, v0, p1, v1))
     t2, t3 = tau * tau, tau * tau * tau
     h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + tau, -2 * t3 + 3 * t2, t3 - t2
-    p = h00 * p0 + h10 * dt_s * v0 + h01 * p1 + h11 * dt_s * v1
+    p = np.array([h00 * float(p0[i]) + h10 * dt_s * float(v0[i]) + h01 * float(p1[i]) + h11 * dt_s * float(v1[i])
+                  for i in range(3)])
     return p, slerp(q0, q1, tau)

@@ -5,14 +5,21 @@ One core (BLAS/OpenMP threads = 1 and the process pinned to one CPU), a ``static
 and a ``forest`` scene (test-split seed), flown along the straight, level 17 m/s line with the
 largest minimum clearance (in the medium static scene no straight line is fully clear).
 
-Figures:
-- render depth + grayscale, frames/s at 320×240 (native) and 224×224;
+Figures (the numba kernels, the default backend; the numpy reference backend measured in the
+same run as the baseline):
+- render depth + grayscale, frames/s at 320×240 (native) and 224×224, rendering into a kept
+  buffer (the sensor head's hot path); the numpy reference allocates per frame and is measured
+  with glibc's heap kept (``_keep_heap_pages``: without it every numpy temporary is a fresh
+  mmap and that path runs 2–2.5× slower). The tweak is applied only here, after the numba
+  measurements, never at import;
 - event synthesis on the same 346×260 video of the static flight (sub-frames 1/480 s apart):
   events/s and ms/frame of :class:`perception.events.EventSimulator`, and of a plain
   vectorised numpy ESIM (the events.md baseline: dense over all pixels, ESIM's crossing loop,
-  events sorted per frame) implemented below and measured in the same run;
+  events sorted per frame) implemented below and measured in the same run, and of the numpy
+  backend of the simulator;
 - sensor head (sub-frames + events + BEM + resize) per 30 Hz window at 17 m/s, default
-  settings: real-time factor = simulated time / wall time;
+  settings: real-time factor = simulated time / wall time (numpy backends: over the first
+  ``--iou-windows`` windows only, it is slow);
 - BEM IoU of the default sub-frame setting against 1-pixel sub-frame spacing over the first
   ``--iou-windows`` windows of each scene (Σ intersections / Σ unions).
 
@@ -67,14 +74,39 @@ def state(t_us: int, y: float, alt: float) -> VehicleState:
                         vel_ned_m_s=(SPEED_M_S, 0.0, 0.0), q_frd_to_ned=LEVEL_Q, rates_frd_rad_s=(0.0, 0.0, 0.0))
 
 
-def bench_render(scene: Scene, y: float, alt: float, cam: CameraConfig, n: int) -> float:
-    r = Renderer(cam)
+def _keep_heap_pages() -> None:
+    """Stop glibc returning every freed numpy temporary to the OS (numpy baseline only).
+
+    A numpy frame allocates dozens of 0.1–3 MB temporaries; with glibc's defaults each is a
+    fresh mmap, so every frame page-faults its memory back in. Raising M_MMAP_THRESHOLD /
+    M_TRIM_THRESHOLD keeps those pages in the heap. Process-wide, Linux/glibc only.
+    """
+    import ctypes
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, 32 * 1024 * 1024)  # M_MMAP_THRESHOLD
+        libc.mallopt(-1, 128 * 1024 * 1024)  # M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        pass
+
+
+def bench_render(scene: Scene, y: float, alt: float, cam: CameraConfig, n: int, backend: str = "numba",
+                 repeats: int = 3) -> float:
+    """Best of ``repeats`` passes over the flight line (the machine may be shared)."""
+    r = Renderer(cam, backend=backend)
+    buf = r.new_frame() if backend == "numba" else None
     xs = np.linspace(X0_M, X1_M, n)
-    r.render(scene, (xs[0], y, -alt), LEVEL_Q, 0.0)
-    t0 = time.perf_counter()
-    for x in xs:
-        r.render(scene, (x, y, -alt), LEVEL_Q, (x - X0_M) / SPEED_M_S)
-    return n / (time.perf_counter() - t0)
+    r.render(scene, (xs[0], y, -alt), LEVEL_Q, 0.0, out=buf)
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for x in xs:
+            r.render(scene, (x, y, -alt), LEVEL_Q, (x - X0_M) / SPEED_M_S, out=buf)
+        best = min(best, time.perf_counter() - t0)
+    return n / best
 
 
 def baseline_esim(logs: list[np.ndarray], ts: list[float], c: float) -> tuple[int, float]:
@@ -126,9 +158,16 @@ def bench_events(scene: Scene, y: float, alt: float, n_frames: int) -> dict[str,
     logs = [log_intensity(f) for f in frames]
     sim = EventSimulator(EventConfig(), cam.height_px, cam.width_px)
     sim.reset(frames[0], 0.0)
+    sim.step(frames[1], ts[1])  # compile outside the timing
+    sim.reset(frames[0], 0.0)
     t0 = time.perf_counter()
     n_ev = sum(len(sim.step(f, t)) for f, t in zip(frames[1:], ts[1:]))
     ours = time.perf_counter() - t0
+    npsim = EventSimulator(EventConfig(), cam.height_px, cam.width_px, backend="numpy")
+    npsim.reset(frames[0], 0.0)
+    t0 = time.perf_counter()
+    n_np = sum(len(npsim.step(f, t)) for f, t in zip(frames[1:], ts[1:]))
+    np_wall = time.perf_counter() - t0
     sim.reset(frames[0], 0.0)
     t0 = time.perf_counter()
     for f, t in zip(frames[1:], ts[1:]):
@@ -138,12 +177,17 @@ def bench_events(scene: Scene, y: float, alt: float, n_frames: int) -> dict[str,
     steps = len(frames) - 1
     return {"events": n_ev, "events_per_s": n_ev / ours, "ms_per_frame": 1e3 * ours / steps,
             "counts_ms_per_frame": 1e3 * counts / steps, "baseline_events": n_base,
+            "numpy_sim_events_per_s": n_np / np_wall, "numpy_sim_ms_per_frame": 1e3 * np_wall / steps,
             "baseline_events_per_s": n_base / base, "baseline_ms_per_frame": 1e3 * base / steps,
             "events_per_frame": n_ev / steps}
 
 
-def run_head(scene: Scene, y: float, alt: float, sub: SubframeConfig, n_windows: int) -> tuple[float, list[np.ndarray], float]:
+def run_head(scene: Scene, y: float, alt: float, sub: SubframeConfig, n_windows: int,
+             backend: str = "numba") -> tuple[float, list[np.ndarray], float]:
     head = SensorHead(SensorHeadConfig(subframes=sub))
+    if backend != "numba":
+        head.renderer = Renderer(head.cfg.camera, head.cfg.texture, backend=backend)
+        head.events = EventSimulator(head.cfg.events, head.cfg.camera.height_px, head.cfg.camera.width_px, backend=backend)
     head.reset(scene, state(0, y, alt))
     bems, ns = [], []
     t0 = time.perf_counter()
@@ -173,6 +217,7 @@ def main(render_frames: int, event_frames: int, iou_windows: int) -> int:
         f_224 = bench_render(s, y, alt, CameraConfig().with_size(224, 224), render_frames)
         fps["native"].append(f_nat)
         fps["224"].append(f_224)
+        run_head(s, y, alt, SubframeConfig(), 2)  # warm-up (kernel caches loaded)
         rtf, bems, nsub = run_head(s, y, alt, SubframeConfig(), n_windows)
         mean_sub[kind] = nsub
         rtf_sim += n_windows / 30
@@ -183,16 +228,34 @@ def main(render_frames: int, event_frames: int, iou_windows: int) -> int:
         inter, union = inter + i, union + u
         rows.append((kind, f"y={y:+.1f} m alt={alt:.1f} m clr={clr:+.2f} m", f_nat, f_224, rtf, nsub, nref, i / max(u, 1)))
     ev = bench_events(scenes["static"], *lines["static"][:2], event_frames)
+    _keep_heap_pages()  # numpy baseline from here on (see the module docstring)
+    base_rows, base_fps = [], {"native": [], "224": []}
+    base_sim, base_wall = 0.0, 0.0
+    for kind, s in scenes.items():
+        y, alt, _ = lines[kind]
+        f_nat = bench_render(s, y, alt, CameraConfig(), max(render_frames // 4, 2), backend="numpy", repeats=1)
+        f_224 = bench_render(s, y, alt, CameraConfig().with_size(224, 224), max(render_frames // 4, 2), backend="numpy",
+                             repeats=1)
+        rtf, _, _ = run_head(s, y, alt, SubframeConfig(), iou_windows, backend="numpy")
+        base_fps["native"].append(f_nat)
+        base_fps["224"].append(f_224)
+        base_sim += iou_windows / 30
+        base_wall += (iou_windows / 30) / rtf
+        base_rows.append((kind, f_nat, f_224, rtf))
 
     print(f"perception benchmark, 1 core, seed {seed}, {SPEED_M_S} m/s, {n_windows} windows of 1/30 s per scene")
     print(f"{'scene':8} {'flight line':34} {'fps 320x240':>11} {'fps 224':>8} {'head RTF':>9} {'sub/win':>8} {'ref sub/win':>11} {'BEM IoU':>8}")
     for k, line, fn, f2, rtf, nsub, nref, iou in rows:
         print(f"{k:8} {line:34} {fn:11.0f} {f2:8.0f} {rtf:9.3f} {nsub:8.1f} {nref:11.1f} {iou:8.4f}")
+    for k, fn, f2, rtf in base_rows:
+        print(f"{k + ' np':8} {'numpy reference backend (baseline)':34} {fn:11.0f} {f2:8.0f} {rtf:9.3f}")
     print(f"events 346x260, {event_frames} frames 1/480 s apart, {ev['events_per_frame']:.0f} events/frame:")
     print(f"  EventSimulator (events, sorted)    {ev['events_per_s'] / 1e6:7.2f} M events/s  {ev['ms_per_frame']:6.2f} ms/frame")
     print(f"  EventSimulator (counts only, BEM)  {'':18} {ev['counts_ms_per_frame']:6.2f} ms/frame")
+    print(f"  EventSimulator numpy backend       {ev['numpy_sim_events_per_s'] / 1e6:7.2f} M events/s  {ev['numpy_sim_ms_per_frame']:6.2f} ms/frame")
     print(f"  baseline plain numpy ESIM          {ev['baseline_events_per_s'] / 1e6:7.2f} M events/s  {ev['baseline_ms_per_frame']:6.2f} ms/frame"
           f"  ({ev['baseline_events']} events vs {ev['events']})")
+    hmean = lambda v: round(len(v) / sum(1 / f for f in v), 1)  # noqa: E731
     result = {
         "fps_224": round(len(fps["224"]) / sum(1 / f for f in fps["224"]), 1),
         "fps_native": round(len(fps["native"]) / sum(1 / f for f in fps["native"]), 1),
@@ -202,6 +265,11 @@ def main(render_frames: int, event_frames: int, iou_windows: int) -> int:
         "baseline_events_per_s": round(ev["baseline_events_per_s"]),
         "events_ms_per_frame": round(ev["ms_per_frame"], 3),
         "mean_subframes_default": {k: round(v, 1) for k, v in mean_sub.items()},
+        "bem_iou_by_scene": {r[0]: round(r[7], 4) for r in rows},
+        "fps_224_numpy": hmean(base_fps["224"]),
+        "fps_native_numpy": hmean(base_fps["native"]),
+        "sensor_rtf_17ms_numpy": round(base_sim / base_wall, 3),
+        "events_per_s_numpy_sim": round(ev["numpy_sim_events_per_s"]),
     }
     print(json.dumps(result))
     return 0

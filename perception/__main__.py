@@ -1,0 +1,220 @@
+"""``python -m perception``: the simulated sensor head on the Zenoh bus.
+
+Data flow (DESIGN.md): subscribe ``fusionfly/<vehicle>/sim/state`` (:class:`sitl.msgs.VehicleState`),
+query ``fusionfly/<vehicle>/sim/scene`` once at start, run :class:`perception.sensor_head.SensorHead`
+per received state, publish ``fusionfly/<vehicle>/perception/frame`` (:mod:`perception.msgs`).
+
+Rules, one per line:
+- Scene: queried at start, retried every ``scene_retry_s`` until the SITL answers; an error
+  reply (a SITL without ``--scene``) or no answer within ``scene_timeout_s`` is a
+  :class:`PerceptionError` (exit code 2, with the reason).
+- Free running: latest-only. The subscriber keeps only the newest state; each rendered window
+  spans from the previous rendered state to that one (the sub-frame count adapts to the span).
+- Lockstep (``lockstep=True``): every state is rendered, in arrival order (a FIFO), because the
+  SITL waits for the companion's answer to each control period's frame.
+- The first state after a start, or a state older than the last one (the SITL restarted), resets
+  the head and publishes a frame with an all-zero BEM (``n_subframes`` = 0); a repeated ``t_us``
+  (the lockstep SITL repeats its boundary state while it waits) republishes the frame already
+  rendered for that instant, so a companion that missed it can still answer.
+- Frames carry the ``t_us`` and pose of the state they were rendered from; the publisher drops
+  (congestion control DROP) rather than queue, so a slow subscriber gets the newest frame.
+- SIGINT / SIGTERM: finish the current window, close the session, return 0.
+
+Threads: Zenoh delivers states on its own thread into a small condition-guarded queue; the
+main thread renders (the numba kernels release the GIL).
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import logging
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import zenoh
+
+from perception.camera import DEFAULT_CAMERA, CameraConfig
+from perception.msgs import PerceptionFrame, frame_key
+from perception.sensor_head import SensorHead, SensorHeadConfig
+from perception.subframes import SubframeConfig
+from sitl.bus import zenoh_config
+from sitl.msgs import StateDecodeError, VehicleState, scene_key, state_key
+from sitl.world import Scene, SceneFileError, scene_from_json
+
+__all__ = ["PerceptionConfig", "PerceptionError", "main", "cli"]
+
+log = logging.getLogger("perception")
+
+
+class PerceptionError(RuntimeError):
+    """A failure of the perception process, with the operation that failed."""
+
+    def __init__(self, operation: str, detail: str) -> None:
+        super().__init__(f"{operation}: {detail}")
+        self.operation, self.detail = operation, detail
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    vehicle: str = "quad0"
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh_listen: tuple[str, ...] = ()
+    network_size_px: int = 224
+    camera: CameraConfig = DEFAULT_CAMERA
+    subframes: SubframeConfig = field(default_factory=SubframeConfig)
+    lockstep: bool = False
+    scene_timeout_s: float = 30.0
+    scene_retry_s: float = 0.5
+    max_windows: int = 0  # stop after this many published frames (tests); 0 = run until a signal
+
+    def __post_init__(self) -> None:
+        if not self.vehicle or "/" in self.vehicle or "*" in self.vehicle:
+            raise ValueError(f"vehicle name must be a non-empty key segment, got {self.vehicle!r}")
+        if not 8 <= self.network_size_px <= 2048:
+            raise ValueError(f"network size must be 8..2048 px, got {self.network_size_px}")
+        if not (self.scene_timeout_s > 0 and self.scene_retry_s > 0):
+            raise ValueError("scene_timeout_s and scene_retry_s must be > 0")
+        if self.max_windows < 0:
+            raise ValueError("max_windows must be >= 0")
+
+
+def query_scene(session: zenoh.Session, vehicle: str, timeout_s: float, retry_s: float,
+                stop: threading.Event | None = None) -> Scene:
+    """The SITL's scene, retrying until it answers (see the module rules)."""
+    key = scene_key(vehicle)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        for reply in session.get(key, timeout=retry_s):
+            if reply.ok is not None:
+                try:
+                    return scene_from_json(reply.ok.payload.to_bytes(), source=key)
+                except SceneFileError as e:
+                    raise PerceptionError(f"scene query {key}", f"bad scene: {e}") from None
+            raise PerceptionError(f"scene query {key}", f"the SITL answered an error: "
+                                  f"{reply.err.payload.to_string()} (start it with --scene)")
+        if time.monotonic() >= deadline or (stop is not None and stop.is_set()):
+            raise PerceptionError(f"scene query {key}", f"no answer within {timeout_s:g} s "
+                                  "(is the SITL running with Zenoh on the same endpoints?)")
+        time.sleep(min(retry_s, 0.1))
+
+
+class _StateQueue:
+    """States from the Zenoh thread: keep-latest (free running) or FIFO (lockstep)."""
+
+    def __init__(self, lockstep: bool) -> None:
+        self._q: collections.deque[VehicleState] = collections.deque(maxlen=None if lockstep else 1)
+        self._cv = threading.Condition()
+        self.bad = 0
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            st = VehicleState.decode(sample.payload.to_bytes())
+        except StateDecodeError as e:
+            self.bad += 1
+            log.warning("dropped a bad state: %s", e)
+            return
+        with self._cv:
+            self._q.append(st)
+            self._cv.notify()
+
+    def get(self, timeout_s: float) -> VehicleState | None:
+        with self._cv:
+            if not self._q:
+                self._cv.wait(timeout_s)
+            return self._q.popleft() if self._q else None
+
+
+def main(cfg: PerceptionConfig) -> int:
+    """Run until SIGINT/SIGTERM (or ``cfg.max_windows`` frames); returns 0, or 2 on a
+    :class:`PerceptionError` (printed)."""
+    stop = threading.Event()
+    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    session = zenoh.open(zenoh_config(cfg.zenoh_connect, cfg.zenoh_listen))
+    try:
+        head_cfg = SensorHeadConfig(camera=cfg.camera, subframes=cfg.subframes, network_size_px=cfg.network_size_px)
+        head = SensorHead(head_cfg)
+        queue = _StateQueue(cfg.lockstep)
+        sub = session.declare_subscriber(state_key(cfg.vehicle), queue.on_sample)
+        pub = session.declare_publisher(frame_key(cfg.vehicle), congestion_control=zenoh.CongestionControl.DROP)
+        try:
+            scene = query_scene(session, cfg.vehicle, cfg.scene_timeout_s, cfg.scene_retry_s, stop)
+        except PerceptionError as e:
+            if stop.is_set():
+                return 0
+            print(f"perception: {e}", file=sys.stderr, flush=True)
+            return 2
+        mode = "lockstep (every state)" if cfg.lockstep else "latest state"
+        print(f"fusionfly perception for {cfg.vehicle}: scene {scene.kind}:{scene.seed}, "
+              f"{cfg.camera.width_px}x{cfg.camera.height_px} -> {cfg.network_size_px}px, {mode}", flush=True)
+        print(f"Zenoh             state {state_key(cfg.vehicle)} -> frame {frame_key(cfg.vehicle)}", flush=True)
+        seq = _run(cfg, head, scene, queue, pub, stop)
+        sub.undeclare()
+        pub.undeclare()
+        print(f"perception stopped after {seq} frames", flush=True)
+        return 0
+    finally:
+        session.close()
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQueue,
+         pub: zenoh.Publisher, stop: threading.Event) -> int:
+    cam = cfg.camera
+    last: VehicleState | None = None
+    last_payload = b""
+    seq = 0
+    while not stop.is_set() and not (cfg.max_windows and seq >= cfg.max_windows):
+        st = queue.get(0.1)
+        if st is None:
+            continue
+        if last is not None and st.t_us == last.t_us:
+            pub.put(last_payload)  # a repeated state: nothing new to render, say it again
+            continue
+        if last is None or st.t_us < last.t_us:
+            out = head.reset(scene, st)  # first state, or the SITL's clock restarted
+        else:
+            out = head.window(scene, st)
+        last = st
+        msg = PerceptionFrame.from_network_input(seq, st.t_us, st.pos_ned_m, st.q_frd_to_ned, out.net_depth,
+                                                 out.net_bem, width_px=cam.width_px, height_px=cam.height_px,
+                                                 n_subframes=out.n_subframes, depth_min_m=cam.depth_min_m,
+                                                 depth_max_m=cam.depth_max_m)
+        last_payload = msg.encode()
+        pub.put(last_payload)
+        seq += 1
+    return seq
+
+
+def _endpoints(values: list[str]) -> tuple[str, ...]:
+    return tuple(v for v in values if v)
+
+
+def cli(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="launch_perception", description="fusionfly perception: depth + BEM frames on Zenoh")
+    ap.add_argument("--vehicle", default="quad0", help="Zenoh vehicle name (the SITL's, default quad0)")
+    ap.add_argument("--zenoh-connect", action="append", default=[], help="Zenoh connect endpoint, e.g. tcp/127.0.0.1:7447")
+    ap.add_argument("--zenoh-listen", action="append", default=[], help="Zenoh listen endpoint")
+    ap.add_argument("--size", type=int, default=224, help="network image size S (px) of the published frames")
+    ap.add_argument("--width", type=int, default=DEFAULT_CAMERA.width_px, help="native camera width, px")
+    ap.add_argument("--height", type=int, default=DEFAULT_CAMERA.height_px, help="native camera height, px")
+    ap.add_argument("--lockstep", action="store_true", help="render every state in order (SITL --lockstep)")
+    ap.add_argument("--scene-timeout", type=float, default=30.0, help="seconds to wait for the SITL's scene")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(name)s: %(message)s")
+    try:
+        cfg = PerceptionConfig(vehicle=a.vehicle, zenoh_connect=_endpoints(a.zenoh_connect),
+                               zenoh_listen=_endpoints(a.zenoh_listen), network_size_px=a.size,
+                               camera=DEFAULT_CAMERA.with_size(a.width, a.height), lockstep=a.lockstep,
+                               scene_timeout_s=a.scene_timeout)
+    except ValueError as e:
+        ap.error(str(e))
+    return main(cfg)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())
