@@ -9,7 +9,8 @@ One flight (:func:`fly`):
 
 The flight record has one row per control period (columns in :data:`RECORD_COLUMNS`) and is
 saved as Parquet (``pandas.read_parquet``). Everything is deterministic: the same scene, speed,
-policy and seed give the same record bit for bit.
+policy and seed give the same record bit for bit, except ``plan_time_s``, the wall time the
+policy took for that decision (kept in the record because benchmarks read it).
 """
 from __future__ import annotations
 

@@ -99,9 +99,20 @@ def run_flight(spec: FlightSpec, record_dir: str | None = None, flight_cfg: Any 
     from dataclasses import replace
 
     cfg = replace(cfg, speed_m_s=float(spec.speed_m_s))
-    policy = make_policy(spec.policy, seed=spec.seed, **dict(spec.policy_kw))
+    frames = None
+    if spec.policy == "student":  # an exported ONNX model: policy_kw = (("model", path),)
+        from perception.sensor_head import SensorHeadConfig
+        from policy.frames import SensorFrames
+        from policy.runtime import OnnxPolicyRuntime
+        from policy.student import StudentPolicy
+
+        runtime = OnnxPolicyRuntime(dict(spec.policy_kw)["model"])
+        policy = StudentPolicy(runtime)
+        frames = SensorFrames(scene, SensorHeadConfig(network_size_px=runtime.image_size_px))
+    else:
+        policy = make_policy(spec.policy, seed=spec.seed, **dict(spec.policy_kw))
     t0 = time.perf_counter()
-    res = fly(policy, scene, cfg)
+    res = fly(policy, scene, cfg, frame_source=frames)
     wall = time.perf_counter() - t0
     rec = res.record
     sim_s = float(rec["t_s"].iloc[-1]) + 1.0 / cfg.control_rate_hz if len(rec) else 0.0

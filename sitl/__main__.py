@@ -86,6 +86,7 @@ def parse_args(argv: list[str] | None = None) -> SitlConfig:
     ap.add_argument("--bind", default="127.0.0.1", help="local address the MAVLink links bind (0.0.0.0 for a LAN)")
     ap.add_argument("--param", type=_param, action="append", default=[], help="PX4 parameter override NAME=VALUE")
     ap.add_argument("--duration", type=_positive, default=math.inf, help="stop after this many simulated seconds")
+    ap.add_argument("--latency-log", type=Path, default=None, help="write setpoint latency CSV here at exit")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(name)s: %(message)s")
@@ -109,6 +110,7 @@ def parse_args(argv: list[str] | None = None) -> SitlConfig:
             zenoh_listen=tuple(a.zenoh_listen),
             state_rate_hz=a.state_rate,
             duration_s=a.duration,
+            latency_log=a.latency_log,
         )
     except ValueError as e:
         ap.error(str(e))

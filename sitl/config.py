@@ -33,6 +33,7 @@ class SitlConfig:
     zenoh_listen: tuple[str, ...] = ()
     state_rate_hz: float = 100.0  # Zenoh ground-truth state rate (sim time)
     duration_s: float = math.inf  # stop after this much simulated time (tests, benchmarks)
+    latency_log: Path | None = None  # CSV of stamped setpoints' arrival latency (tools/bench companion)
 
     def __post_init__(self) -> None:
         if not 0 <= self.instance <= 9:

@@ -62,6 +62,8 @@ class SitlServer:
         self._state_every = max(1, round(rate / cfg.state_rate_hz))
         self._lockstep_steps = round(rate / cfg.lockstep_rate_hz)
         self._stop = False
+        self._latency: list[tuple[int, float]] | None = [] if cfg.latency_log is not None else None
+        self._wall0, self._sim0_us = time.monotonic(), 0
         self._hb_nav = self.sim.commander.nav_state
         self._hb_next = 0.0
 
@@ -86,6 +88,10 @@ class SitlServer:
         self._stop = True
 
     def close(self) -> None:
+        if getattr(self, "_latency", None) is not None:
+            # stamp = the frame's capture time (ms); latency = arrival - stamp on the simulated clock
+            lines = ["stamp_ms,arrival_us,latency_ms"] + [f"{s},{a:.0f},{(a - s * 1000) / 1000:.3f}" for s, a in self._latency]
+            self.cfg.latency_log.write_text("\n".join(lines) + "\n")
         for link in self.links:
             link.close()
         if self.tlog is not None:
@@ -97,6 +103,10 @@ class SitlServer:
     # ------------------------------------------------------------------ internals
     def _on_stamp(self, time_boot_ms: int) -> None:
         self._answered_ms = max(self._answered_ms, time_boot_ms)
+        if self._latency is not None and time_boot_ms > 0 and not self.cfg.lockstep:
+            # arrival on the continuous simulated clock (the integer step clock is 3.3 ms coarse)
+            now_us = self._sim0_us + (time.monotonic() - self._wall0) * self.cfg.speed_factor * 1e6
+            self._latency.append((time_boot_ms, now_us))
 
     def _poll(self, timeout_s: float) -> None:
         if timeout_s > 0:
@@ -145,7 +155,9 @@ class SitlServer:
         for link in self.links:
             link.send(telemetry.BUILDERS[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED](sim))
             link.send(telemetry.BUILDERS[M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION](sim))
-        if self.bus is not None and not resend and sim.steps % self._state_every != 0:
+        # The boundary state always goes out (again on a resend: a perception process that joined
+        # late renders it; one that already did republishes its frame for the same instant).
+        if self.bus is not None and (resend or sim.steps % self._state_every != 0):
             self.bus.publish(sim.vehicle_state(self.bus.seq))
 
     # ------------------------------------------------------------------ main loop
@@ -156,6 +168,7 @@ class SitlServer:
         end_us = cfg.duration_s * 1e6
         self._hb_next = time.monotonic()
         wall0, sim0 = time.monotonic(), sim.t_us
+        self._wall0, self._sim0_us = wall0, sim0
         if cfg.lockstep:
             self._lockstep_boundary()
         while not self._stop and sim.t_us < end_us:

@@ -1,0 +1,186 @@
+"""The companion computer's loop: perception frames in, ONNX policy, offboard velocity setpoints out.
+
+One thread, one loop (decision: pymavlink is synchronous and the loop is tiny; the Zenoh
+subscriber's callback only swaps in the newest frame). Every iteration polls telemetry, advances
+the mission state machine and, when a new frame arrived or ``1/setpoint_rate_hz`` passed, sends
+one SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, velocity xy + altitude hold, yaw 0 = course
+heading) stamped with the frame's simulated time, which is also the lockstep answer.
+
+Safety (each with a STATUSTEXT and a log line):
+- frame older than ``max_frame_age_s`` on the autopilot's clock, no frame yet, a policy error or a
+  NaN output -> zero-velocity hold setpoint at the course altitude;
+- no autopilot telemetry for ``telemetry_timeout_s`` (wall clock) -> stop sending setpoints, so
+  the autopilot's offboard-loss failsafe acts (COM_OF_LOSS_T).
+"""
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import time
+
+from autopilot_bridge.config import CompanionConfig
+from autopilot_bridge.frames import LatestFrame
+from autopilot_bridge.telemetry import M, AutopilotLink
+from policy.features import state_features
+from policy.runtime import OnnxPolicyRuntime
+
+__all__ = ["Companion", "Phase", "CompanionError"]
+
+log = logging.getLogger("autopilot_bridge")
+
+
+class CompanionError(RuntimeError):
+    pass
+
+
+class Phase(enum.Enum):
+    WAIT_HEALTH = "wait for a healthy autopilot"
+    TAKEOFF = "take off"
+    PRE_OFFBOARD = "stream setpoints before OFFBOARD"
+    FLY = "fly the policy"
+    DONE = "done"
+
+
+class Companion:
+    def __init__(self, cfg: CompanionConfig, link: AutopilotLink | None = None, frames: LatestFrame | None = None) -> None:
+        self.cfg = cfg
+        self.runtime = OnnxPolicyRuntime(cfg.model)
+        self.link = link or AutopilotLink(cfg.mavlink_url, cfg.sysid, cfg.compid)
+        self.frames = frames or LatestFrame(cfg.vehicle, cfg.zenoh_connect, cfg.zenoh_listen)
+        self.phase = Phase.WAIT_HEALTH
+        self._phase_t = time.monotonic()
+        self._last_send = 0.0
+        self._last_frame_seq = -1
+        self._pre_offboard_ms = -1
+        self._holding_reason: str | None = None
+        self._silent = False
+        self.decisions = 0
+        self.decision_cpu_s = 0.0
+        self._stop = False
+        self.exit_reason = ""
+
+    def request_stop(self) -> None:
+        self._stop = True
+
+    def close(self) -> None:
+        self.frames.close()
+        self.link.close()
+
+    # ------------------------------------------------------------------ commands
+    def _policy_velocity(self, frame) -> tuple[float, float] | None:
+        tel = self.link.tel
+        alt = -tel.pos_ned_m[2]
+        feats = state_features(tel.vel_ned_m_s, tel.q_frd_to_ned, self.cfg.speed_m_s, alt, self.cfg.course_alt_m)
+        t0 = time.process_time()
+        try:
+            vx, vy = self.runtime.velocity_command(frame.depth, frame.bem, feats, self.cfg.speed_m_s)
+        except Exception as e:  # any runtime failure: hold, say why
+            self._hold(f"policy error: {e}")
+            return None
+        finally:
+            self.decision_cpu_s += time.process_time() - t0
+            self.decisions += 1
+        if not (math.isfinite(vx) and math.isfinite(vy)):
+            self._hold("policy output NaN")
+            return None
+        return vx, vy
+
+    def _hold(self, reason: str) -> None:
+        if self._holding_reason != reason:
+            self._holding_reason = reason
+            log.warning("holding: %s", reason)
+            self.link.statustext(M.MAV_SEVERITY_WARNING, f"companion hold: {reason}")
+
+    def _send(self, now: float, frame) -> None:
+        tel = self.link.tel
+        if now - tel.last_rx_wall > self.cfg.telemetry_timeout_s:
+            if not self._silent:
+                self._silent = True
+                log.error("autopilot telemetry lost: no more setpoints (autopilot failsafe takes over)")
+            return
+        self._silent = False
+        vel = (0.0, 0.0)
+        fresh = frame is not None and (tel.sim_ms - frame.t_us / 1000.0) <= self.cfg.max_frame_age_s * 1000.0
+        if self.phase == Phase.FLY and (self.cfg.mission == "auto" or tel.offboard):
+            if frame is None:
+                self._hold("no perception frame yet")
+            elif not fresh:
+                self._hold(f"perception frame {tel.sim_ms - frame.t_us / 1000.0:.0f} ms old")
+            else:
+                v = self._policy_velocity(frame)
+                if v is not None:
+                    vel = v
+                    self._holding_reason = None
+        stamp = frame.t_us // 1000 if frame is not None else max(tel.sim_ms, 0)
+        self.link.setpoint(stamp, vel[0], vel[1], -self.cfg.course_alt_m)
+        self._last_send = now
+
+    # ------------------------------------------------------------------ mission
+    def _advance(self, now: float) -> None:
+        cfg, tel, link = self.cfg, self.link.tel, self.link
+        elapsed = now - self._phase_t
+        if self.phase == Phase.WAIT_HEALTH:
+            if tel.sysid is not None and tel.healthy and tel.home and tel.pos_ms >= 0:
+                self._enter(Phase.TAKEOFF if cfg.mission == "auto" else Phase.FLY)
+                if cfg.mission == "auto":
+                    link.set_param("MIS_TAKEOFF_ALT", cfg.course_alt_m)
+                    if link.command(M.MAV_CMD_NAV_TAKEOFF) != M.MAV_RESULT_ACCEPTED:
+                        raise CompanionError("NAV_TAKEOFF refused")
+                    if link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) != M.MAV_RESULT_ACCEPTED:
+                        raise CompanionError(f"arming refused: {tel.texts[-1:] or 'no reason given'}")
+            elif elapsed > cfg.health_timeout_s:
+                raise CompanionError(f"autopilot not healthy after {cfg.health_timeout_s:.0f} s (heartbeat={tel.sysid is not None}, sensors={tel.healthy}, home={tel.home})")
+        elif self.phase == Phase.TAKEOFF:
+            if tel.mode == (4, 3) and abs(-tel.pos_ned_m[2] - cfg.course_alt_m) < 0.3:
+                self._enter(Phase.PRE_OFFBOARD)
+                self._pre_offboard_ms = tel.sim_ms
+            elif elapsed > cfg.takeoff_timeout_s and tel.sim_ms < 0:
+                raise CompanionError("take-off did not complete")
+        elif self.phase == Phase.PRE_OFFBOARD:
+            if tel.sim_ms - self._pre_offboard_ms >= 500:  # half a second of stream, like MAVSDK's start()
+                result = link.command(M.MAV_CMD_DO_SET_MODE, 1 | 128, 6, 0)
+                if result != M.MAV_RESULT_ACCEPTED:
+                    raise CompanionError(f"OFFBOARD refused (result {result})")
+                self._enter(Phase.FLY)
+        elif self.phase == Phase.FLY:
+            if tel.pos_ned_m[0] >= cfg.goal_x_m:
+                self.exit_reason = f"goal reached at x = {tel.pos_ned_m[0]:.1f} m"
+                if cfg.end_action == "land":
+                    link.command(M.MAV_CMD_NAV_LAND)
+                else:
+                    link.command(M.MAV_CMD_DO_SET_MODE, 1 | 128, 4, 3)
+                self._enter(Phase.DONE)
+            elif cfg.mission == "auto" and self.phase == Phase.FLY and not tel.offboard and elapsed > 2.0:
+                self.exit_reason = f"vehicle left OFFBOARD (mode {tel.mode})"
+                self._enter(Phase.DONE)
+
+    def _enter(self, phase: Phase) -> None:
+        log.info("phase: %s", phase.value)
+        self.phase = phase
+        self._phase_t = time.monotonic()
+
+    def run(self) -> int:
+        """Fly until the goal (auto) or until stopped; 0 on success, 3 on a mission failure."""
+        period = 1.0 / self.cfg.setpoint_rate_hz
+        t_start = time.monotonic()
+        try:
+            while not self._stop and self.phase != Phase.DONE:
+                now = time.monotonic()
+                self.link.heartbeat(now)
+                self.link.poll(timeout_s=min(0.005, period))
+                frame = self.frames.latest()
+                new_frame = frame is not None and frame.seq != self._last_frame_seq
+                self._advance(time.monotonic())
+                now = time.monotonic()
+                if new_frame or now - self._last_send >= period:
+                    if frame is not None:
+                        self._last_frame_seq = frame.seq
+                    self._send(now, frame)
+                if now - t_start > self.cfg.flight_timeout_s:
+                    raise CompanionError(f"mission not finished after {self.cfg.flight_timeout_s:.0f} s")
+        except CompanionError as e:
+            log.error("%s", e)
+            self.exit_reason = str(e)
+            return 3
+        return 0

@@ -1,0 +1,67 @@
+"""Latest-only perception frames from Zenoh (``fusionfly/<vehicle>/perception/frame``).
+
+The subscriber callback decodes each payload and replaces the previous frame: a companion that
+falls behind drops old frames, never queues them (DESIGN.md). Bad payloads are counted and
+logged, never raised into the loop.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from perception.msgs import FrameDecodeError, PerceptionFrame, frame_key
+from sitl.bus import zenoh_config
+
+__all__ = ["Frame", "LatestFrame"]
+
+log = logging.getLogger("autopilot_bridge.frames")
+
+
+@dataclass(frozen=True)
+class Frame:
+    seq: int
+    t_us: int
+    depth: np.ndarray  # (3, S, S) float32 in [0, 1]
+    bem: np.ndarray  # (3, S, S) float32 in {0, 1}
+
+
+def to_network(msg: PerceptionFrame) -> Frame:
+    d = np.asarray(msg.depth, dtype=np.float32)
+    b = np.asarray(msg.bem, dtype=np.float32)
+    return Frame(msg.seq, msg.t_us, np.repeat(d[None], 3, axis=0), np.repeat(b[None], 3, axis=0))
+
+
+class LatestFrame:
+    def __init__(self, vehicle: str, connect: tuple[str, ...] = (), listen: tuple[str, ...] = ()) -> None:
+        self._lock = threading.Lock()
+        self._frame: Frame | None = None
+        self.received = 0
+        self.bad = 0
+        self.session = zenoh.open(zenoh_config(connect, listen))
+        self._sub = self.session.declare_subscriber(frame_key(vehicle), self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            frame = to_network(PerceptionFrame.decode(sample.payload.to_bytes()))
+        except FrameDecodeError as e:
+            self.bad += 1
+            log.warning("dropped a bad perception frame: %s", e)
+            return
+        with self._lock:
+            if self._frame is None or frame.t_us >= self._frame.t_us:
+                self._frame = frame
+            self.received += 1
+
+    def latest(self) -> Frame | None:
+        with self._lock:
+            return self._frame
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        finally:
+            self.session.close()

@@ -1,0 +1,140 @@
+"""Companion issue acceptance: SITL + perception + companion as real processes on loopback."""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import zenoh
+
+from policy.export import export_onnx
+from policy.frames import SensorFrames
+from policy.model import StudentConfig, StudentNet
+from policy.runner import FlightConfig, fly
+from policy.runtime import OnnxPolicyRuntime
+from policy.student import StudentPolicy
+from perception.sensor_head import SensorHeadConfig
+from sitl.bus import zenoh_config
+from sitl.msgs import VehicleState, state_key
+from sitl.world import scene_from_spec
+from tests.conftest import ROOT
+
+SIZE = 32
+SCENE = "forest:2000002"
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory):
+    """A small depth-only student: its frames depend on the pose alone, so runs can be compared."""
+    import torch
+
+    torch.manual_seed(3)
+    return export_onnx(StudentNet(StudentConfig(variant="depth_only", image_size_px=SIZE)), tmp_path_factory.mktemp("m") / "s.onnx")
+
+
+def _fly_tool(out: Path, model: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "tools" / "fly"), "--out", str(out), "--model", str(model), *args],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+def test_that_the_full_stack_flies_in_lockstep_and_matches_the_in_process_runner(tmp_path, model_path):
+    out = tmp_path / "flight"
+    r = _fly_tool(out, model_path, "--scene", SCENE, "--speed-mps", "5", "--lockstep", "--instance", "3", "--timeout", "240")
+    assert r.returncode in (0, 4), r.stdout + r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    for name in ("record.parquet", "record.csv", "flight.png", "sitl.log", "perception.log", "companion.log"):
+        assert (out / name).is_file(), name
+    assert list(out.glob("sitl*.tlog"))
+    rec = pd.read_parquet(out / "record.parquet")
+    offboard = rec[rec.nav_state == 14]
+    assert len(offboard) > 50, "the companion never flew the vehicle in OFFBOARD"
+    assert summary["outcome"] in ("success", "collision", "out_of_bounds", "timeout")
+
+    # the same policy and scene in the in-process runner
+    scene = scene_from_spec(SCENE)
+    policy = StudentPolicy(OnnxPolicyRuntime(model_path))
+    res = fly(policy, scene, FlightConfig(speed_m_s=5.0), frame_source=SensorFrames(scene, SensorHeadConfig(network_size_px=SIZE)))
+    assert res.outcome.value == summary["outcome"]
+    # Compare the two flights from the moment OFFBOARD began (their take-off choreographies
+    # differ: the companion streams 0.5 s before switching, the runner waits to settle): the
+    # displacement since that moment, at equal elapsed simulated time, must agree.
+    ref = res.record
+    multi = offboard.sort_values("t_s")
+    tau_ref = ref.t_s.to_numpy() - ref.t_s.iloc[0]
+    tau_multi = multi.t_s.to_numpy() - multi.t_s.iloc[0]
+    taus = np.linspace(0.0, min(tau_ref[-1], tau_multi[-1]) - 0.1, 30)
+    assert taus[-1] > 1.0
+    worst = 0.0
+    for col in ("x_m", "y_m", "z_m"):
+        d_ref = np.interp(taus, tau_ref, ref[col] - ref[col].iloc[0])
+        d_multi = np.interp(taus, tau_multi, multi[col] - multi[col].iloc[0])
+        worst = max(worst, float(np.max(np.abs(d_ref - d_multi))))
+    assert worst < 0.5, f"multi-process and in-process flights differ by {worst:.2f} m"  # stated tolerance
+
+
+def test_that_mavsdk_sees_offboard_flight_and_stale_frames_make_the_companion_hold(tmp_path, model_path):
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.telemetry.telemetry import FlightMode, Telemetry
+
+    n = 4
+    ep = f"tcp/127.0.0.1:{17450 + n}"
+    logs = tmp_path
+    procs = {}
+
+    def start(name, args):
+        procs[name] = subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, stdout=open(logs / f"{name}.log", "w"),
+                                       stderr=subprocess.STDOUT, start_new_session=True)
+
+    states: list[VehicleState] = []
+    mav = None
+    try:
+        start("sitl", ["sitl", "--instance", str(n), "--scene", "static:2000004", "--zenoh-listen", ep])
+        time.sleep(1.0)
+        # a 160x120 camera keeps perception comfortably real time on a loaded 2-core machine
+        start("perception", ["perception", "--vehicle", f"quad{n}", "--zenoh-connect", ep, "--size", str(SIZE),
+                             "--width", "160", "--height", "120"])
+        start("companion", ["autopilot_bridge", "--model", str(model_path), "--mavlink", f"udpin:127.0.0.1:{14540 + n}",
+                            "--vehicle", f"quad{n}", "--zenoh-connect", ep, "--speed-mps", "3", "-v"])
+        mav = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        mav.add_any_connection("udpin://127.0.0.1:14550")
+        system = mav.first_autopilot(20.0)
+        assert system is not None
+        tel = Telemetry(system)
+        deadline = time.monotonic() + 60
+        while tel.flight_mode() != FlightMode.OFFBOARD and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert tel.flight_mode() == FlightMode.OFFBOARD
+        n0 = tel.position_velocity_ned().position.north_m
+        time.sleep(2.0)
+        pv = tel.position_velocity_ned()
+        assert tel.flight_mode() == FlightMode.OFFBOARD
+        assert abs(pv.position.north_m - n0) > 1.0 or abs(pv.position.east_m) > 1.0  # it is moving
+        speed_before = math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s)
+        assert speed_before > 1.0
+        # perception freezes mid-flight
+        procs["perception"].send_signal(signal.SIGSTOP)
+        t_stop = time.monotonic()
+        time.sleep(2.0)
+        pv = tel.position_velocity_ned()
+        assert math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s) < 0.5  # braked to a hold
+        assert tel.flight_mode() == FlightMode.OFFBOARD  # the companion holds; no failsafe needed
+        assert time.monotonic() - t_stop < 5.0
+        procs["perception"].send_signal(signal.SIGCONT)
+    finally:
+        if mav is not None:
+            mav.destroy()
+        for p in reversed(list(procs.values())):
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+                p.send_signal(signal.SIGINT)
+        codes = {k: p.wait(timeout=20) for k, p in procs.items()}
+    companion_log = (logs / "companion.log").read_text()
+    assert "companion hold" in companion_log or "holding: perception frame" in companion_log, companion_log
+    assert codes["sitl"] == 0 and codes["perception"] == 0, codes

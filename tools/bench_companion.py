@@ -1,0 +1,112 @@
+#!/usr/bin/env python3
+"""Benchmark the deployed stack on loopback: frame-to-setpoint latency, companion cost, lockstep speed.
+
+1. Real time: SITL + perception + companion fly a course; the SITL logs, for every stamped
+   setpoint, its arrival on the continuous simulated clock; latency = arrival - the frame's
+   capture time (the stamp). Includes rendering, Zenoh, inference and MAVLink. p50 / p99.
+2. The companion's CPU per decision (it prints it) and its peak resident memory (VmHWM).
+3. Lockstep: the whole stack's real-time factor (simulated seconds of navigation per wall second).
+Peer for reference (their report, not run here): gym-pybullet-drones 10.8x with 64x48 vision,
+without events or a learned policy. Last line: one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _bootstrap  # noqa: E402
+
+_bootstrap.ensure_venv()
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+ROOT = _bootstrap.ROOT
+
+
+def _vm_hwm_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path) -> dict:
+    n = 6
+    ep = f"tcp/127.0.0.1:{17450 + n}"
+    lat_csv = tmp / "latency.csv"
+    procs = {}
+
+    def start(name, args):
+        procs[name] = subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, stdout=open(tmp / f"{name}.log", "w"),
+                                       stderr=subprocess.STDOUT, start_new_session=True)
+
+    start("sitl", ["sitl", "--instance", str(n), "--scene", scene, "--zenoh-listen", ep, "--latency-log", str(lat_csv)])
+    time.sleep(1.0)
+    from policy.runtime import OnnxPolicyRuntime
+
+    size = OnnxPolicyRuntime(model).image_size_px
+    start("perception", ["perception", "--vehicle", f"quad{n}", "--zenoh-connect", ep, "--size", str(size)])
+    start("companion", ["autopilot_bridge", "--model", str(model), "--mavlink", f"udpin:127.0.0.1:{14540 + n}",
+                        "--vehicle", f"quad{n}", "--zenoh-connect", ep, "--speed-mps", str(speed)])
+    time.sleep(seconds)
+    rss = _vm_hwm_mb(procs["companion"].pid)
+    for p in reversed(list(procs.values())):
+        p.send_signal(signal.SIGINT)
+    for p in procs.values():
+        p.wait(timeout=30)
+    lat = pd.read_csv(lat_csv)
+    flying = lat[lat.stamp_ms > 0].latency_ms.to_numpy()
+    m = re.search(r"(\d+) decisions, ([\d.]+) ms CPU each", (tmp / "companion.log").read_text())
+    return {"latency_p50_ms": float(np.percentile(flying, 50)), "latency_p99_ms": float(np.percentile(flying, 99)),
+            "n_setpoints": int(len(flying)), "companion_rss_mb": rss,
+            "decision_cpu_ms": float(m.group(2)) if m else float("nan"), "decisions": int(m.group(1)) if m else 0}
+
+
+def lockstep(model: Path, scene: str, speed: float, tmp: Path) -> float:
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "fly"), "--lockstep", "--scene", scene, "--speed-mps", str(speed),
+                        "--model", str(model), "--instance", "7", "--out", str(tmp / "lockstep_flight")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=900)
+    wall = time.perf_counter() - t0
+    rec = pd.read_parquet(tmp / "lockstep_flight" / "record.parquet")
+    sim_s = float(rec.t_s.iloc[-1] - rec.t_s.iloc[0])
+    if r.returncode not in (0, 4):
+        raise RuntimeError(r.stdout + r.stderr)
+    return sim_s / wall
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--model", type=Path, default=ROOT / "models" / "student_fusion.onnx")
+    ap.add_argument("--scene", default="static:2000001")
+    ap.add_argument("--speed-mps", type=float, default=5.0)
+    ap.add_argument("--seconds", type=float, default=25.0, help="real-time run length")
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        rt = realtime(a.model, a.scene, a.speed_mps, a.seconds, tmp)
+        rtf = lockstep(a.model, a.scene, a.speed_mps, tmp)
+    print(f"{'measure':48s} {'value':>12s}   target")
+    print(f"{'frame capture -> setpoint at SITL, p50':48s} {rt['latency_p50_ms']:10.2f} ms")
+    print(f"{'frame capture -> setpoint at SITL, p99':48s} {rt['latency_p99_ms']:10.2f} ms   <= 10 ms")
+    print(f"{'companion CPU per decision':48s} {rt['decision_cpu_ms']:10.2f} ms   ({rt['decisions']} decisions)")
+    print(f"{'companion peak RSS':48s} {rt['companion_rss_mb']:10.1f} MB")
+    print(f"{'full stack lockstep real-time factor':48s} {rtf:10.2f} x    >= 2x")
+    print("peer (its report, not run here): gym-pybullet-drones 10.8x with 64x48 vision, no events, no learned policy")
+    print(json.dumps({"latency_p50_ms": round(rt["latency_p50_ms"], 3), "latency_p99_ms": round(rt["latency_p99_ms"], 3),
+                      "companion_rss_mb": round(rt["companion_rss_mb"], 1), "rtf_full_stack": round(rtf, 3),
+                      "decision_cpu_ms": round(rt["decision_cpu_ms"], 3)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
