@@ -2,14 +2,10 @@
 subscribers on loopback, multicast scouting off (explicit endpoints)."""
 from __future__ import annotations
 
-import os
-import signal
 import subprocess
 import sys
 import threading
 import time
-from contextlib import contextmanager
-from typing import Iterator
 
 import pytest
 import zenoh
@@ -18,7 +14,7 @@ from perception.msgs import PerceptionFrame, frame_key
 from sitl.bus import zenoh_config
 from sitl.msgs import VehicleState, scene_key, state_key
 from sitl.world import TEST_SEEDS, generate_scene, scene_from_json, scene_to_json
-from tests.conftest import ROOT
+from tests.conftest import ROOT, run_module
 
 INSTANCE = 6
 VEHICLE = f"quad{INSTANCE}"
@@ -26,38 +22,9 @@ SEED = TEST_SEEDS.start + 3
 ENDPOINT = "tcp/127.0.0.1:17473"
 
 
-@contextmanager
-def run_perception(*args: str, ready_timeout_s: float = 40.0) -> Iterator[subprocess.Popen]:
+def run_perception(*args: str, ready_timeout_s: float = 40.0):
     """``python -m perception`` as a real process; stopped with SIGINT, exit code 0 required."""
-    proc = subprocess.Popen([sys.executable, "-m", "perception", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-                            start_new_session=True)
-    lines: list[str] = []
-    try:
-        deadline = time.monotonic() + ready_timeout_s
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                raise RuntimeError(f"perception exited early (rc={proc.poll()}): {''.join(lines)}")
-            lines.append(line)
-            if line.startswith("Zenoh"):
-                break
-        else:
-            raise RuntimeError(f"perception not ready after {ready_timeout_s} s: {''.join(lines)}")
-        yield proc
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-                pytest.fail("perception did not stop within 15 s of SIGINT")
-        output = "".join(lines) + proc.stdout.read()
-        proc.stdout.close()
-    assert proc.returncode == 0, output
-    assert "Traceback" not in output, output
+    return run_module("perception", *args, ready_prefix="Zenoh", ready_timeout_s=ready_timeout_s)
 
 
 @pytest.fixture(scope="module")
