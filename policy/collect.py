@@ -8,8 +8,9 @@ with its clean command, while the executed command carries seeded Gaussian noise
 student visits. Repeat 0 is noise free. Workers write shard folders; the main process commits
 them to the manifest, so an interrupted collection resumes by skipping committed shards.
 
-``dagger_rounds`` (option): after training, the student flies and the expert labels the states
-it visits (``collect(..., driver=StudentPolicy)``); the shards are added to the same dataset.
+DAgger (option, ``dagger_model``): the exported student flies (its commands are executed) while
+the expert labels every state it visits; the shards join the same dataset under their own names
+(``..._dagger``). One call is one DAgger round: collect, train on the aggregate, export, repeat.
 """
 from __future__ import annotations
 
@@ -49,6 +50,7 @@ class CollectConfig:
     noise_frac: float = 0.15
     first_seed: int = 0
     workers: int = max(1, (os.cpu_count() or 1))
+    dagger_model: Path | None = None  # an exported student that drives while the expert labels
     sensor: SensorHeadConfig = field(default_factory=SensorHeadConfig)
 
     def __post_init__(self) -> None:
@@ -62,9 +64,11 @@ class Job:
     speed_m_s: float
     repeat: int
 
+    dagger: bool = False
+
     @property
     def name(self) -> str:
-        return f"{self.scene.replace(':', '-')}_v{self.speed_m_s:g}_r{self.repeat}"
+        return f"{self.scene.replace(':', '-')}_v{self.speed_m_s:g}_r{self.repeat}" + ("_dagger" if self.dagger else "")
 
 
 def make_jobs(cfg: CollectConfig) -> list[Job]:
@@ -76,7 +80,7 @@ def make_jobs(cfg: CollectConfig) -> list[Job]:
         seed = seeds_for_split("train", i // len(cfg.kinds) + 1, first=cfg.first_seed)[-1]
         for v in cfg.speeds_m_s:
             for r in range(cfg.repeats):
-                jobs.append(Job(f"{kind}:{seed}", v, r))
+                jobs.append(Job(f"{kind}:{seed}", v, r, dagger=cfg.dagger_model is not None))
     return jobs
 
 
@@ -102,14 +106,19 @@ def nearest_obstacles(scene, pos_ned_m, t_s: float, k: int) -> np.ndarray:
 
 
 class _Recorder:
-    """Wraps the expert: records (frame, state, clean label, obstacles), executes a noisy command."""
+    """Wraps the expert: records (frame, state, clean label, obstacles), executes a noisy command,
+    or, with a ``driver`` (DAgger), executes the driver's command instead."""
 
-    def __init__(self, expert, scene, writer: ShardWriter, noise_m_s: float, rng: np.random.Generator, k: int) -> None:
+    def __init__(self, expert, scene, writer: ShardWriter, noise_m_s: float, rng: np.random.Generator, k: int,
+                 driver=None) -> None:
         self.expert, self.scene, self.writer, self.noise, self.rng, self.k = expert, scene, writer, noise_m_s, rng, k
+        self.driver = driver
         self.name = f"recorder({expert.name})"
 
     def reset(self, scene, v_set_m_s: float) -> None:
         self.expert.reset(scene, v_set_m_s)
+        if self.driver is not None:
+            self.driver.reset(scene, v_set_m_s)
 
     def act(self, obs: Observation) -> Command:
         cmd = self.expert.act(obs)
@@ -124,6 +133,8 @@ class _Recorder:
             label, nearest_obstacles(self.scene, st.pos_ned_m, obs.t_s, self.k),
             np.array([obs.t_s, st.pos_ned_m[0], st.pos_ned_m[1], obs.v_set_m_s], np.float32),
         )
+        if self.driver is not None:
+            return self.driver.act(obs)
         if self.noise > 0:
             e = self.rng.normal(0.0, self.noise, 2)
             cmd = replace(cmd, vel_ned_m_s=(vx + e[0], vy + e[1], cmd.vel_ned_m_s[2]))
@@ -140,7 +151,15 @@ def _run_job(args: tuple[CollectConfig, Job]) -> tuple[Job, str, int, dict, str]
     writer = ShardWriter(cfg.image_size_px, cfg.k_obstacles)
     noise = 0.0 if job.repeat == 0 else cfg.noise_frac * job.speed_m_s
     sensor = replace(cfg.sensor, network_size_px=cfg.image_size_px)
-    rec = _Recorder(make_policy(cfg.expert), scene, writer, noise, rng, cfg.k_obstacles)
+    driver = None
+    if cfg.dagger_model is not None:
+        from policy.runtime import OnnxPolicyRuntime
+        from policy.student import StudentPolicy
+
+        driver = StudentPolicy(OnnxPolicyRuntime(cfg.dagger_model))
+        if driver.runtime.image_size_px != cfg.image_size_px:
+            raise ValueError(f"DAgger model is {driver.runtime.image_size_px} px, the dataset {cfg.image_size_px} px")
+    rec = _Recorder(make_policy(cfg.expert), scene, writer, noise, rng, cfg.k_obstacles, driver=driver)
     result = fly(rec, scene, FlightConfig(speed_m_s=job.speed_m_s), frame_source=SensorFrames(scene, sensor))
     tmp = cfg.out_dir / f".{job.name}.{os.getpid()}.tmp"
     files = writer.write(tmp)
@@ -157,7 +176,7 @@ def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = 
     def commit(res) -> None:
         job, tmp, n, files, outcome = res
         info = {"scene": job.scene, "split": "train", "speed_m_s": job.speed_m_s, "repeat": job.repeat,
-                "policy": cfg.expert, "outcome": outcome}
+                "policy": cfg.expert, "driver": str(cfg.dagger_model) if job.dagger else cfg.expert, "outcome": outcome}
         manifest.commit(job.name, Path(tmp), n, files, info)
         bar.update(1)
 

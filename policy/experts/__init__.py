@@ -3,6 +3,10 @@
 ``make_policy("sps", directions="xy", d_safety_m=0.4)``: keyword arguments set fields of the
 expert's config; the fields of its nested ``feasibility`` (FeasibilityConfig) and ``score``
 (ScoreConfig) are accepted by name too. Unknown names raise ``ValueError``.
+
+``make_policy("sps", preset="paper")``: the paper-literal SPS (φ_max = π/15 and every other
+deviation flag at its paper value, :data:`policy.experts.sps.SPS_PRESETS`); further keywords
+override the preset. Without a preset the defaults of :class:`SpsConfig` apply (README.md).
 """
 from __future__ import annotations
 
@@ -11,11 +15,11 @@ from typing import Any, Callable
 
 from policy.experts.common import FeasibilityConfig, ScoreConfig, StraightLine
 from policy.experts.grid import GridConfig, GridExpert
-from policy.experts.sps import SpsConfig, SpsExpert
+from policy.experts.sps import SPS_PRESETS, SpsConfig, SpsExpert
 from policy.experts.vitfly import VitflyConfig, VitflyExpert
 from policy.interface import Policy
 
-__all__ = ["make_policy", "POLICIES", "SpsExpert", "SpsConfig", "GridExpert", "GridConfig",
+__all__ = ["SPS_PRESETS", "make_policy", "POLICIES", "SpsExpert", "SpsConfig", "GridExpert", "GridConfig",
            "VitflyExpert", "VitflyConfig", "FeasibilityConfig", "ScoreConfig", "StraightLine"]
 
 
@@ -33,12 +37,17 @@ def _build_config(cls: type, kw: dict[str, Any]) -> Any:
             raise ValueError(f"{cls.__name__} has no option {k!r}; known: {', '.join(sorted(top))}"
                              + "".join(f", {n}.*" for n in nested))
         nested[owner][k] = v
-    for n, fields in nested.items():
-        flat[n] = nested_types[n](**fields)
+    defaults = cls()
+    for n, fields in nested.items():  # start from the config's own nested defaults
+        flat[n] = dataclasses.replace(getattr(defaults, n), **fields)
     return cls(**flat)
 
 
-def _sps(**kw: Any) -> Policy:
+def _sps(preset: str | None = None, **kw: Any) -> Policy:
+    if preset is not None:
+        if preset not in SPS_PRESETS:
+            raise ValueError(f"unknown SPS preset {preset!r}; known: {', '.join(SPS_PRESETS)}")
+        kw = {**SPS_PRESETS[preset], **kw}
     return SpsExpert(_build_config(SpsConfig, kw))
 
 

@@ -45,6 +45,17 @@ class FeasibilityConfig:
     path_samples: int = 6  # pieces per candidate path (the "segment" chord needs only 1 against static obstacles)
     response_delay_s: float = 0.1  # closed-loop velocity response of the SITL controller
     response_tau_s: float = 0.35
+    # feasibility look-ahead decoupled from the waypoint distance: each candidate *direction* is
+    # checked out to max(|waypoint - p|, lookahead_min_m, lookahead_time_s * speed) while the
+    # command still points at the waypoint. 0 / 0: check only to the waypoint (paper-literal).
+    # The grid's waypoints are all >= 8 m away, so lookahead_min_m <= 8 leaves it unchanged.
+    lookahead_min_m: float = 0.0
+    lookahead_time_s: float = 0.0
+    lookahead_max_m: float = math.inf  # and at most this far (inf: never shorter than the waypoint)
+    # when even the relaxed margin is below trapped_margin_m (every candidate blocked), command
+    # trapped_speed_factor * v_set instead of v_set. 1.0: never slow down (paper).
+    trapped_speed_factor: float = 1.0
+    trapped_margin_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.relax_step_m > 0:
@@ -53,6 +64,10 @@ class FeasibilityConfig:
             raise ValueError(f"path_model must be 'segment' or 'response', got {self.path_model!r}")
         if self.path_samples < 1 or not self.response_tau_s > 0 or self.response_delay_s < 0:
             raise ValueError("path_samples must be >= 1, response_tau_s > 0, response_delay_s >= 0")
+        if not self.lookahead_max_m > 0:
+            raise ValueError(f"lookahead_max_m must be > 0, got {self.lookahead_max_m}")
+        if self.lookahead_min_m < 0 or self.lookahead_time_s < 0 or not 0 < self.trapped_speed_factor <= 1:
+            raise ValueError("lookahead_min_m, lookahead_time_s must be >= 0, trapped_speed_factor in (0, 1]")
         if self.vehicle_radius_m < 0 or self.max_relax_steps < 0 or not self.dyn_dt_s > 0:
             raise ValueError("vehicle_radius_m and max_relax_steps must be >= 0, dyn_dt_s > 0")
 
@@ -342,7 +357,12 @@ class CandidateExpert:
         length = np.linalg.norm(seg, axis=1)
         d = seg / np.maximum(length, 1e-9)[:, None]
         speed = max(self.commanded_speed(obs), self.feas_speed_floor())
-        clear = self.model.path_clearance(p, np.asarray(obs.state.vel_ned_m_s, dtype=np.float64), d, length,
+        check = length
+        if self.feas.lookahead_min_m > 0 or self.feas.lookahead_time_s > 0:
+            check = np.maximum(length, max(self.feas.lookahead_min_m, self.feas.lookahead_time_s * speed))
+        if math.isfinite(self.feas.lookahead_max_m):
+            check = np.minimum(check, self.feas.lookahead_max_m)
+        clear = self.model.path_clearance(p, np.asarray(obs.state.vel_ned_m_s, dtype=np.float64), d, check,
                                           obs.t_s, speed)
         axis = self.sampling_axis(np.asarray(obs.state.vel_ned_m_s))
         goal = np.array([max(obs.goal_x_m, p[0] + float(length.max())), 0.0, -obs.hold_alt_m])
@@ -361,9 +381,12 @@ class CandidateExpert:
         self.last = ev
         d = ev.waypoints_ned_m[ev.index] - p
         d = d / max(float(np.linalg.norm(d)), 1e-9)
-        v = self.commanded_speed(obs) * d
+        speed = self.commanded_speed(obs)
+        if self.feas.trapped_speed_factor < 1.0 and ev.clearance_m[ev.index] <= self.feas.trapped_margin_m:
+            speed *= self.feas.trapped_speed_factor
+        v = speed * d
         if not self.vertical_allowed():  # xy-only: fly the horizontal direction, hold the course altitude
-            h = d[:2] / max(float(np.linalg.norm(d[:2])), 1e-9) * self.commanded_speed(obs)
+            h = d[:2] / max(float(np.linalg.norm(d[:2])), 1e-9) * speed
             return Command((float(h[0]), float(h[1]), math.nan), hold_alt_m=obs.hold_alt_m,
                            plan_time_s=time.perf_counter() - t0)
         return Command((float(v[0]), float(v[1]), float(v[2])), plan_time_s=time.perf_counter() - t0)

@@ -6,10 +6,12 @@ centred on the vehicle, in spherical coordinates about the sampling axis (the co
 
     x = r cos φ,   y = r sin φ cos θ,   z = r sin φ sin θ           (paper, eq. coord_transform)
 
-with φ ∈ [0, π/15] in ``n_per_direction`` = n/2 = 8 evenly spaced steps along each principal
+with φ ∈ [0, φ_max] in ``n_per_direction`` = n/2 = 8 evenly spaced steps along each principal
 direction θ ∈ {-π/2, 0, π/2, π} for sphere scenes and θ ∈ {0, π} for the forest (32 and 16
-waypoints). φ = 0 (straight ahead) is the first sample of every direction, so the 32 waypoints
-hold 29 distinct directions; φ ∈ [-π/15, π/15] of the paper is covered because θ and θ + π are
+waypoints). The paper's φ_max is π/15 (12°, ``preset="paper"``); our default is π/6 (30°): the
+paper's cone caps the lateral dodge at v·sin 12° (1 m/s at 5 m/s), far too little for the dense
+DodgeDrone "medium" scenes checked against every obstacle (measured in README.md). φ = 0 (straight ahead) is the first sample of every direction, so the 32 waypoints
+hold 29 distinct directions; φ ∈ [-φ_max, φ_max] of the paper is covered because θ and θ + π are
 mirror images. Feasibility, scoring and margin relaxation are shared with the grid baseline
 (:mod:`policy.experts.common`). The command is ``v_set`` times the unit vector to the chosen
 waypoint; with ``directions="xy"`` (the student's xy-only output) the up/down directions are
@@ -24,15 +26,24 @@ import numpy as np
 
 from policy.experts.common import CandidateExpert, FeasibilityConfig, ScoreConfig, frame_axes
 
-__all__ = ["SpsConfig", "SpsExpert", "sps_angles", "sps_waypoints"]
+__all__ = ["SPS_PRESETS", "PHI_MAX_PAPER", "PHI_MAX_DEFAULT", "SpsConfig", "SpsExpert", "sps_angles", "sps_waypoints"]
 
 THETAS_SPHERES = (-math.pi / 2, 0.0, math.pi / 2, math.pi)
 THETAS_FOREST = (0.0, math.pi)
+PHI_MAX_PAPER = math.pi / 15  # the paper's cone half-angle (12°)
+PHI_MAX_DEFAULT = math.pi / 6  # ours (30°), see README.md "SPS defaults vs the paper"
+
+# make_policy("sps", preset=...): every deviation flag at its paper-literal value
+SPS_PRESETS: dict[str, dict] = {
+    "paper": dict(phi_max_rad=PHI_MAX_PAPER, n_per_direction=8, directions="paper", axis="course",
+                  radius_m=None, launch_accel_m_s2=math.inf, lookahead_min_m=0.0, lookahead_time_s=0.0,
+                  lookahead_max_m=math.inf, trapped_speed_factor=1.0),
+}
 
 
 @dataclass(frozen=True)
 class SpsConfig:
-    phi_max_rad: float = math.pi / 15
+    phi_max_rad: float = PHI_MAX_DEFAULT  # paper: π/15
     n_per_direction: int = 8  # n/2 in the paper
     directions: str = "paper"  # "paper": up/down/left/right for spheres, left/right in forest; "xy": left/right always
     axis: str = "course"  # sampling axis: "course" (+x) or "velocity" (current velocity)

@@ -83,3 +83,14 @@ def test_that_the_exported_student_flies_a_closed_loop_course(pipeline):
     assert len(result.record) > 10
     speeds = np.hypot(result.record.cmd_vx_m_s, result.record.cmd_vy_m_s)
     assert np.allclose(speeds, 5.0, atol=1e-4)  # unit xy output scaled by v_set
+
+
+def test_that_a_dagger_round_lets_the_student_fly_while_the_expert_labels(pipeline):
+    root, *_, onnx_path = pipeline
+    cfg = CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1, dagger_model=onnx_path)
+    m = collect(cfg, jobs=[Job("static:1", 5.0, 0, dagger=True)], progress=False)
+    shard = next(s for s in m.shards if s["name"] == "static-1_v5_r0_dagger")
+    assert shard["driver"] == str(onnx_path)
+    arrays = load_shards(m, names=[shard["name"]])[shard["name"]]
+    assert len(arrays["label"]) > 10
+    assert np.allclose(np.linalg.norm(arrays["label"], axis=1), 1.0, atol=1e-5)

@@ -8,7 +8,7 @@ import pytest
 
 from policy.experts import GridExpert, SpsConfig, SpsExpert, make_policy
 from policy.experts.common import FeasibilityConfig, relax_and_select
-from policy.experts.sps import sps_angles, sps_waypoints
+from policy.experts.sps import PHI_MAX_DEFAULT, PHI_MAX_PAPER, SPS_PRESETS, sps_angles, sps_waypoints
 from policy.interface import Observation
 from policy.sweep import wilson_interval
 from sitl.msgs import VehicleState
@@ -27,8 +27,11 @@ def _scene(centers, radii) -> Scene:
     return Scene(kind="static", static=StaticSpheres(np.asarray(centers, float).reshape(-1, 3), np.asarray(radii, float)))
 
 
-def test_that_the_32_sps_waypoints_lie_on_the_sphere_at_the_stated_angles():
-    phi, theta = sps_angles(SpsConfig(), forest=False)
+@pytest.mark.parametrize("phi_max", [PHI_MAX_PAPER, PHI_MAX_DEFAULT], ids=["paper", "default"])
+def test_that_the_32_sps_waypoints_lie_on_the_sphere_at_the_stated_angles(phi_max):
+    cfg = SpsConfig(phi_max_rad=phi_max)
+    assert make_policy("sps", preset="paper").cfg.phi_max_rad == PHI_MAX_PAPER == math.pi / 15
+    phi, theta = sps_angles(cfg, forest=False)
     assert len(phi) == 32
     wp = sps_waypoints(np.array(POS), V_SET, phi, theta)
     rel = wp - np.array(POS)
@@ -38,12 +41,12 @@ def test_that_the_32_sps_waypoints_lie_on_the_sphere_at_the_stated_angles():
     for th in (-math.pi / 2, 0.0, math.pi / 2, math.pi):
         sel = np.isclose(theta, th)
         assert sel.sum() == 8
-        np.testing.assert_allclose(phi[sel], np.linspace(0.0, math.pi / 15, 8), atol=1e-12)
+        np.testing.assert_allclose(phi[sel], np.linspace(0.0, phi_max, 8), atol=1e-12)
         off = rel[sel][1:]  # phi > 0: azimuth = theta in the (y, z) plane, y = r sin phi cos theta
         np.testing.assert_allclose(off[:, 1], V_SET * np.sin(phi[sel][1:]) * math.cos(th), atol=1e-9)
         np.testing.assert_allclose(off[:, 2], V_SET * np.sin(phi[sel][1:]) * math.sin(th), atol=1e-9)
     # the forest uses left/right only: 16 waypoints, all level
-    phi_f, theta_f = sps_angles(SpsConfig(), forest=True)
+    phi_f, theta_f = sps_angles(cfg, forest=True)
     assert len(phi_f) == 16 and set(np.round(theta_f, 9)) == {0.0, round(math.pi, 9)}
     assert np.allclose(sps_waypoints(np.array(POS), V_SET, phi_f, theta_f)[:, 2], POS[2])
 
@@ -121,6 +124,16 @@ def test_that_the_registry_builds_policies_by_name_and_refuses_unknown_options()
     assert make_policy("grid").cfg.n == 16 and make_policy("vitfly", seed=3).seed == 3
     with pytest.raises(ValueError, match="no option"):
         make_policy("sps", nonsense=1)
+    # the paper-literal preset: every deviation flag at its paper value; keywords override it
+    paper = make_policy("sps", preset="paper")
+    assert paper.cfg.phi_max_rad == math.pi / 15 and paper.cfg.axis == "course" and paper.cfg.radius_m is None
+    f = paper.cfg.feasibility
+    assert f.lookahead_min_m == 0.0 and f.lookahead_time_s == 0.0 and f.lookahead_max_m == math.inf
+    assert f.trapped_speed_factor == 1.0 and set(SPS_PRESETS) == {"paper"}
+    assert make_policy("sps", preset="paper", phi_max_rad=0.3).cfg.phi_max_rad == 0.3
+    assert make_policy("sps").cfg.phi_max_rad == PHI_MAX_DEFAULT == math.pi / 6
+    with pytest.raises(ValueError, match="preset"):
+        make_policy("sps", preset="fast")
     with pytest.raises(ValueError, match="unknown policy"):
         make_policy("astar")
     with pytest.raises(ValueError, match="directions"):
@@ -155,3 +168,25 @@ def test_that_the_wilson_interval_matches_the_closed_form():
     assert wilson_interval(0, 10)[0] == 0.0 and math.isclose(wilson_interval(10, 10)[1], 1.0)
     with pytest.raises(ValueError):
         wilson_interval(3, 2)
+
+
+def test_that_the_look_ahead_flag_checks_past_the_sphere_and_leaves_the_grid_unchanged():
+    # a sphere 8 m ahead, outside the 5 m waypoint sphere of v_set = 5 m/s
+    scene = _scene([[18.0, 0.0, -3.0]], [0.4])
+    obs = Observation(5.0, 5.0, VehicleState(5_000_000, POS, (5.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                      5.0, 60.0, 3.0)
+    short = make_policy("sps", path_model="segment")
+    far = make_policy("sps", path_model="segment", lookahead_min_m=10.0)
+    for p in (short, far):
+        p.reset(scene, 5.0)
+        p.act(obs)
+    straight = np.isclose(np.linalg.norm((short.last.waypoints_ned_m - np.array(POS))[:, 1:], axis=1), 0.0)
+    assert np.all(short.last.clearance_m[straight] > 2.0)  # the 5 m chord ends 2.6 m before the surface
+    np.testing.assert_allclose(far.last.clearance_m[straight], -(0.4 + 0.15), atol=1e-9)  # checked to 10 m
+    np.testing.assert_array_equal(short.last.waypoints_ned_m, far.last.waypoints_ned_m)  # same waypoints
+    # every grid waypoint is >= 8 m away, so an 8 m minimum look-ahead changes nothing for the grid
+    g0, g8 = GridExpert(), make_policy("grid", lookahead_min_m=8.0)
+    for g in (g0, g8):
+        g.reset(scene, 5.0)
+        g.act(obs)
+    np.testing.assert_array_equal(g0.last.clearance_m, g8.last.clearance_m)
