@@ -92,3 +92,25 @@ def test_that_takeoff_sent_while_disarmed_climbs_after_arming_and_land_mode_disa
     assert hb.system_status == M.MAV_STATE_STANDBY
     assert qgc.recv("EXTENDED_SYS_STATE", 3.0).landed_state == M.MAV_LANDED_STATE_ON_GROUND
     assert qgc.recv("GLOBAL_POSITION_INT", 3.0).relative_alt / 1000.0 < 0.2
+
+
+def test_that_set_message_interval_changes_a_stream_rate_on_the_simulated_clock(qgc):
+    ack = qgc.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 100_000)  # 10 Hz
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    qgc.drain()
+    stamps = [qgc.recv("ATTITUDE", 3.0).time_boot_ms for _ in range(8)]
+    assert set(b - a for a, b in zip(stamps, stamps[1:])) <= {99, 100, 101}  # 300 Hz steps, 1 ms stamps
+    assert qgc.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1).result == M.MAV_RESULT_ACCEPTED
+    qgc.drain()
+    with pytest.raises(TimeoutError):
+        qgc.recv("ATTITUDE", 1.0)  # stopped
+    assert qgc.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 31337, 1000).result == M.MAV_RESULT_UNSUPPORTED
+
+
+def test_that_command_int_is_answered_like_command_long(qgc):
+    qgc.conn.mav.command_int_send(qgc.target, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_CMD_REQUEST_MESSAGE, 0, 0,
+                                  M.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0.0)
+    ack = qgc.recv("COMMAND_ACK", 3.0, cond=lambda m: m.command == M.MAV_CMD_REQUEST_MESSAGE)
+    assert ack.result == M.MAV_RESULT_ACCEPTED and (ack.target_system, ack.target_component) == (255, 190)
+    home = qgc.recv("HOME_POSITION", 3.0)
+    assert home.latitude == round(47.397742 * 1e7) and home.altitude == 488_000
