@@ -95,7 +95,7 @@ class Companion:
     def _send(self, now: float, frame) -> None:
         tel = self.link.tel
         if now - tel.last_rx_wall > self.cfg.telemetry_timeout_s:
-            if not self._silent:
+            if not self._silent and tel.last_rx_wall > 0:
                 self._silent = True
                 log.error("autopilot telemetry lost: no more setpoints (autopilot failsafe takes over)")
             return
@@ -135,8 +135,9 @@ class Companion:
             if tel.mode == (4, 3) and abs(-tel.pos_ned_m[2] - cfg.course_alt_m) < 0.3:
                 self._enter(Phase.PRE_OFFBOARD)
                 self._pre_offboard_ms = tel.sim_ms
-            elif elapsed > cfg.takeoff_timeout_s and tel.sim_ms < 0:
-                raise CompanionError("take-off did not complete")
+            elif elapsed > cfg.takeoff_timeout_s:
+                raise CompanionError(f"take-off did not complete within {cfg.takeoff_timeout_s:.0f} s (mode {tel.mode}, "
+                                     f"altitude {-tel.pos_ned_m[2]:.1f} m)")
         elif self.phase == Phase.PRE_OFFBOARD:
             if tel.sim_ms - self._pre_offboard_ms >= 500:  # half a second of stream, like MAVSDK's start()
                 result = link.command(M.MAV_CMD_DO_SET_MODE, 1 | 128, 6, 0)
@@ -151,7 +152,7 @@ class Companion:
                 else:
                     link.command(M.MAV_CMD_DO_SET_MODE, 1 | 128, 4, 3)
                 self._enter(Phase.DONE)
-            elif cfg.mission == "auto" and self.phase == Phase.FLY and not tel.offboard and elapsed > 2.0:
+            elif cfg.mission == "auto" and not tel.offboard and elapsed > 2.0:
                 self.exit_reason = f"vehicle left OFFBOARD (mode {tel.mode})"
                 self._enter(Phase.DONE)
 
