@@ -44,7 +44,7 @@ def _fly_tool(out: Path, model: Path, *args: str) -> subprocess.CompletedProcess
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
 
 
-def test_that_the_full_stack_flies_in_lockstep_and_matches_the_in_process_runner(tmp_path, model_path):
+def test_that_the_full_stack_flies_a_seeded_course_in_lockstep_and_writes_the_flight_folder(tmp_path, model_path):
     out = tmp_path / "flight"
     r = _fly_tool(out, model_path, "--scene", SCENE, "--speed-mps", "5", "--lockstep", "--instance", "3", "--timeout", "240")
     assert r.returncode in (0, 4), r.stdout + r.stderr
@@ -53,20 +53,33 @@ def test_that_the_full_stack_flies_in_lockstep_and_matches_the_in_process_runner
         assert (out / name).is_file(), name
     assert list(out.glob("sitl*.tlog"))
     rec = pd.read_parquet(out / "record.parquet")
-    offboard = rec[rec.nav_state == 14]
-    assert len(offboard) > 50, "the companion never flew the vehicle in OFFBOARD"
+    assert len(rec[rec.nav_state == 14]) > 50, "the companion never flew the vehicle in OFFBOARD"
+    assert rec.armed.any() and (-rec.z_m).max() > 2.5  # it took off to the course altitude
     assert summary["outcome"] in ("success", "collision", "out_of_bounds", "timeout")
+    assert f"outcome: {summary['outcome']}" in r.stdout
 
-    # the same policy and scene in the in-process runner
-    scene = scene_from_spec(SCENE)
+
+def test_that_a_lockstep_multi_process_flight_matches_the_in_process_runner(tmp_path, model_path):
+    """Same scene, same model: the transport must not change the flight. An obstacle-free course
+    keeps the policy's input a smooth function of the pose, so the comparison measures the
+    transport (MAVLink float32 telemetry, Zenoh frames, the take-off choreography), not chaos."""
+    from sitl.world import Scene, save_scene
+
+    scene = Scene(kind="static")
+    path = tmp_path / "empty.json"
+    save_scene(scene, path)
+    out = tmp_path / "flight"
+    r = _fly_tool(out, model_path, "--scene", str(path), "--speed-mps", "5", "--lockstep", "--instance", "5", "--timeout", "240")
+    assert r.returncode in (0, 4), r.stdout + r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    multi = pd.read_parquet(out / "record.parquet")
+    multi = multi[multi.nav_state == 14].sort_values("t_s")
     policy = StudentPolicy(OnnxPolicyRuntime(model_path))
     res = fly(policy, scene, FlightConfig(speed_m_s=5.0), frame_source=SensorFrames(scene, SensorHeadConfig(network_size_px=SIZE)))
     assert res.outcome.value == summary["outcome"]
-    # Compare the two flights from the moment OFFBOARD began (their take-off choreographies
-    # differ: the companion streams 0.5 s before switching, the runner waits to settle): the
-    # displacement since that moment, at equal elapsed simulated time, must agree.
+    # Displacement since OFFBOARD began, at equal elapsed simulated time (the clocks differ by the
+    # take-off choreography: the companion streams 0.5 s before switching, the runner settles).
     ref = res.record
-    multi = offboard.sort_values("t_s")
     tau_ref = ref.t_s.to_numpy() - ref.t_s.iloc[0]
     tau_multi = multi.t_s.to_numpy() - multi.t_s.iloc[0]
     taus = np.linspace(0.0, min(tau_ref[-1], tau_multi[-1]) - 0.1, 30)
@@ -76,7 +89,7 @@ def test_that_the_full_stack_flies_in_lockstep_and_matches_the_in_process_runner
         d_ref = np.interp(taus, tau_ref, ref[col] - ref[col].iloc[0])
         d_multi = np.interp(taus, tau_multi, multi[col] - multi[col].iloc[0])
         worst = max(worst, float(np.max(np.abs(d_ref - d_multi))))
-    assert worst < 0.5, f"multi-process and in-process flights differ by {worst:.2f} m"  # stated tolerance
+    assert worst < 0.3, f"multi-process and in-process flights differ by {worst:.2f} m"  # stated tolerance
 
 
 def test_that_mavsdk_sees_offboard_flight_and_stale_frames_make_the_companion_hold(tmp_path, model_path):
