@@ -33,9 +33,12 @@ ROOT = _bootstrap.ROOT
 
 
 def _vm_hwm_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024.0
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return float("nan")
 
 
@@ -57,8 +60,12 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path) -
     start("perception", ["perception", "--vehicle", f"quad{n}", "--zenoh-connect", ep, "--size", str(size)])
     start("companion", ["autopilot_bridge", "--model", str(model), "--mavlink", f"udpin:127.0.0.1:{14540 + n}",
                         "--vehicle", f"quad{n}", "--zenoh-connect", ep, "--speed-mps", str(speed)])
-    time.sleep(seconds)
-    rss = _vm_hwm_mb(procs["companion"].pid)
+    rss = float("nan")
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:  # sample while it runs (the companion exits at the goal)
+        time.sleep(0.5)
+        if procs["companion"].poll() is None:
+            rss = max(_vm_hwm_mb(procs["companion"].pid), rss) if rss == rss else _vm_hwm_mb(procs["companion"].pid)
     for p in reversed(list(procs.values())):
         p.send_signal(signal.SIGINT)
     for p in procs.values():
