@@ -14,7 +14,7 @@ from typing import Callable
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.commander import PX4_MODE, NavState
-from sitl.frames import ned_to_geodetic, quat_to_euler
+from sitl.frames import ned_to_geodetic
 from sitl.params import INT32, ParamSpec
 from sitl.sim import Simulation
 
