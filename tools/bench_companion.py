@@ -2,8 +2,8 @@
 """Benchmark the deployed stack on loopback: frame-to-setpoint latency, companion cost, lockstep speed.
 
 1. Real time: SITL + perception + companion fly a course; the SITL logs, for every stamped
-   setpoint, its arrival on the continuous simulated clock; latency = arrival - the frame's
-   capture time (the stamp). Includes rendering, Zenoh, inference and MAVLink. p50 / p99.
+   setpoint, its arrival on the continuous simulated clock; latency = first arrival for a stamp
+   - the frame's capture time (the stamp). Includes rendering, Zenoh, inference and MAVLink.
 2. The companion's CPU per decision (it prints it) and its peak resident memory (VmHWM).
 3. Lockstep: the whole stack's real-time factor (simulated seconds of navigation per wall second).
 Peer for reference (their report, not run here): gym-pybullet-drones 10.8x with 64x48 vision,
@@ -71,7 +71,9 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path) -
     for p in procs.values():
         p.wait(timeout=30)
     lat = pd.read_csv(lat_csv)
-    flying = lat[lat.stamp_ms > 0].latency_ms.to_numpy()
+    # one sample per frame: its first setpoint (the companion re-sends the last command to keep
+    # >= 20 Hz when no new frame came, and those repeats are not new decisions)
+    flying = lat[lat.stamp_ms > 0].groupby("stamp_ms").latency_ms.min().to_numpy()
     m = re.search(r"(\d+) decisions, ([\d.]+) ms CPU each", (tmp / "companion.log").read_text())
     return {"latency_p50_ms": float(np.percentile(flying, 50)), "latency_p99_ms": float(np.percentile(flying, 99)),
             "n_setpoints": int(len(flying)), "companion_rss_mb": rss,
