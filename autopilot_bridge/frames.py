@@ -30,9 +30,8 @@ class Frame:
 
 
 def to_network(msg: PerceptionFrame) -> Frame:
-    d = np.asarray(msg.depth, dtype=np.float32)
-    b = np.asarray(msg.bem, dtype=np.float32)
-    return Frame(msg.seq, msg.t_us, np.repeat(d[None], 3, axis=0), np.repeat(b[None], 3, axis=0))
+    depth, bem = msg.network_inputs()
+    return Frame(msg.seq, msg.t_us, depth, bem)
 
 
 class LatestFrame:

@@ -74,10 +74,11 @@ class Job:
 def make_jobs(cfg: CollectConfig) -> list[Job]:
     from sitl.world import seeds_for_split
 
+    k = len(cfg.kinds)
+    seeds = seeds_for_split("train", -(-cfg.n_scenes // k), first=cfg.first_seed)  # one seed per kind cycle
     jobs = []
     for i in range(cfg.n_scenes):
-        kind = cfg.kinds[i % len(cfg.kinds)]
-        seed = seeds_for_split("train", i // len(cfg.kinds) + 1, first=cfg.first_seed)[-1]
+        kind, seed = cfg.kinds[i % k], seeds[i // k]
         for v in cfg.speeds_m_s:
             for r in range(cfg.repeats):
                 jobs.append(Job(f"{kind}:{seed}", v, r, dagger=cfg.dagger_model is not None))

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from perception.bem import network_input
 from perception.sensor_head import SensorHead, SensorHeadConfig, SensorOutput
 
 __all__ = ["SensorFrames", "quantize_like_the_bus"]
@@ -30,11 +29,5 @@ class SensorFrames:
         state = sim.vehicle_state()
         if not self._started:
             self._started = True
-            self.head.reset(self.scene, state)
-            frame = self.head.renderer.render(self.scene, state.pos_ned_m, state.q_frd_to_ned, state.t_us * 1e-6)
-            cam = self.head.cfg.camera
-            bem = np.zeros(frame.depth_m.shape, np.uint8)
-            nd, nb = network_input(frame.depth_m, bem, depth_min_m=cam.depth_min_m, depth_max_m=cam.depth_max_m,
-                                   size_px=self.head.cfg.network_size_px)
-            return SensorOutput(state.t_us, frame.depth_m, frame.gray, bem, nd, nb, 1)
+            return self.head.reset(self.scene, state)  # hovering: that instant's depth, empty BEM
         return self.head.window(self.scene, state)

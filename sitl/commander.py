@@ -175,10 +175,9 @@ class Commander:
         if state == NavState.OFFBOARD and not self.offboard_fresh:
             self.say(mavlink.MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not available")
             return REJECTED
-        if state in (NavState.AUTO_LAND, NavState.AUTO_RTL) and (not self.armed or self.landed):
-            if not self.armed:
-                self.say(mavlink.MAV_SEVERITY_WARNING, f"{state.name} denied: disarmed")
-                return REJECTED
+        if state in (NavState.AUTO_LAND, NavState.AUTO_RTL) and not self.armed:
+            self.say(mavlink.MAV_SEVERITY_WARNING, f"{state.name} denied: disarmed")
+            return REJECTED
         self._failsafe_t_us = None
         self._set_nav(state, st)
         return ACCEPTED

@@ -138,9 +138,13 @@ class SitlServer:
         if sim.commander.nav_state != self._hb_nav:
             self._mode_heartbeat()
         t = sim.t_us
+        built: dict[int, M.MAVLink_message] = {}  # a message due on both links is built once
         for link in self.links:
             for msg_id in self.handler.schedule(link).due(t):
-                link.send(telemetry.BUILDERS[msg_id](sim))
+                msg = built.get(msg_id)
+                if msg is None:
+                    msg = built[msg_id] = telemetry.BUILDERS[msg_id](sim)
+                link.send(msg)
         texts = sim.commander.texts
         while texts:
             st = texts.popleft()

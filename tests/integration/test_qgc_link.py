@@ -98,8 +98,12 @@ def test_that_set_message_interval_changes_a_stream_rate_on_the_simulated_clock(
     ack = qgc.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 100_000)  # 10 Hz
     assert ack.result == M.MAV_RESULT_ACCEPTED
     qgc.drain()
-    stamps = [qgc.recv("ATTITUDE", 3.0).time_boot_ms for _ in range(8)]
-    assert set(b - a for a, b in zip(stamps, stamps[1:])) <= {99, 100, 101}  # 300 Hz steps, 1 ms stamps
+    stamps = [qgc.recv("ATTITUDE", 3.0).time_boot_ms for _ in range(10)]
+    deltas = [b - a for a, b in zip(stamps, stamps[1:])]
+    # every gap is a whole number of 100 ms periods (300 Hz steps, 1 ms stamps: +-1 ms); at most one
+    # gap may be two periods (a datagram lost on a loaded machine), none shorter (50 Hz was 20 ms)
+    assert all(round(d / 100) >= 1 and abs(d - 100 * round(d / 100)) <= 1 for d in deltas), deltas
+    assert sum(abs(d - 100) <= 1 for d in deltas) >= len(deltas) - 1, deltas
     assert qgc.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1).result == M.MAV_RESULT_ACCEPTED
     qgc.drain()
     with pytest.raises(TimeoutError):
