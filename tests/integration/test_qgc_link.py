@@ -98,12 +98,18 @@ def test_that_set_message_interval_changes_a_stream_rate_on_the_simulated_clock(
     ack = qgc.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 100_000)  # 10 Hz
     assert ack.result == M.MAV_RESULT_ACCEPTED
     qgc.drain()
+    qgc.recv("ATTITUDE", 3.0)  # the first one after the change may still be on the old phase
     stamps = [qgc.recv("ATTITUDE", 3.0).time_boot_ms for _ in range(10)]
     deltas = [b - a for a, b in zip(stamps, stamps[1:])]
-    # every gap is a whole number of 100 ms periods (300 Hz steps, 1 ms stamps: +-1 ms); at most one
-    # gap may be two periods (a datagram lost on a loaded machine), none shorter (50 Hz was 20 ms)
-    assert all(round(d / 100) >= 1 and abs(d - 100 * round(d / 100)) <= 1 for d in deltas), deltas
-    assert sum(abs(d - 100) <= 1 for d in deltas) >= len(deltas) - 1, deltas
+    # Every gap is a whole number of 100 ms periods, within one 300 Hz physics step (3.3 ms) plus the
+    # 1 ms stamp rounding: a step batch on a loaded machine may send one late. At most one gap may be
+    # two periods (a datagram lost); none is near the old 50 Hz (20 ms).
+    tol_ms = 1000 / 300 + 1
+    assert all(round(d / 100) >= 1 and abs(d - 100 * round(d / 100)) <= tol_ms for d in deltas), deltas
+    assert sum(abs(d - 100) <= tol_ms for d in deltas) >= len(deltas) - 1, deltas
+    # over the whole run the rate is 10 Hz on the simulated clock (lateness does not accumulate)
+    periods = sum(round(d / 100) for d in deltas)
+    assert (stamps[-1] - stamps[0]) == pytest.approx(100 * periods, abs=tol_ms)
     assert qgc.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1).result == M.MAV_RESULT_ACCEPTED
     qgc.drain()
     with pytest.raises(TimeoutError):
