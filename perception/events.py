@@ -27,11 +27,12 @@ libraries read (``x``, ``y``, ``t``, ``p``): ``x``/``y`` uint16 pixel column/row
 Window convention: an event at exactly a frame time t1 belongs to the step (t0, t1], so a
 control window (t_a, t_b] gets every event of the steps ending in it.
 
-Backends: ``"numba"`` (default, :mod:`perception.event_kernels`: one compiled pass; the BEM
-count path skips the logarithm for pixels that cannot cross a level) and ``"numpy"`` (the
-vectorised reference). Both give the same events, bit for bit, from the same log frames
-(tests/unit/test_events_bem.py); from gray frames the numba count path takes its logarithm
-with libm instead of numpy's, which can differ in the last bit.
+Backends: ``"numba"`` (default, :mod:`perception.event_kernels`: compiled passes that, from
+gray frames, skip the logarithm for pixels that cannot cross a level, for counts and events
+alike) and ``"numpy"`` (the vectorised reference). Both give the same events, bit for bit,
+from the same log frames (:meth:`EventSimulator.step_log`; tests/unit/test_events_bem.py);
+from gray frames (:meth:`EventSimulator.step`) the numba paths take the logarithm with libm
+instead of numpy's, which can differ in the last bit: timestamps then agree to ~1e-10 µs.
 """
 from __future__ import annotations
 
@@ -98,7 +99,10 @@ class EventSimulator:
         self.ref: np.ndarray | None = None
         self._last_log: np.ndarray | None = None
         self._last_gray: np.ndarray | None = None  # set instead of _last_log by the count path
-        self._thr: tuple[np.ndarray, ...] | None = None  # numba count path: I−, I+, exp(C+), exp(−C−)
+        self._thr: tuple[np.ndarray, ...] | None = None  # numba gray paths: I−, I+, exp(C+), exp(−C−), exp(ref)
+        self._fired_buf: tuple[np.ndarray, ...] | None = None  # numba event path scratch
+        self._empty = np.zeros(0)
+        self._steps = 0  # gray-path steps: the event kernel's log cache is valid for the previous one
         self.fired = 0  # pixels that crossed a level in the last count-path step
         self.last_event_us = np.full(shape, -np.inf)
         self.t_us = 0.0
@@ -111,6 +115,7 @@ class EventSimulator:
     def reset_log(self, log_frame: np.ndarray, t_us: float) -> None:
         self.ref = np.array(log_frame, dtype=np.float64).reshape(-1)
         self._last_log, self._last_gray, self._thr = self.ref.copy(), None, None
+        self._steps += 1
         self.last_event_us[:] = -np.inf
         self.net_counts[:] = 0
         self.t_us = float(t_us)
@@ -131,12 +136,15 @@ class EventSimulator:
         """Advance to ``frame`` (gray DN) at ``t_us``; returns this step's events (sorted by t).
         With ``events=False`` only :attr:`net_counts` is updated (the fast BEM path)."""
         frame = self._check(frame)
-        if self.backend == "numba" and not events and self.cfg.refractory_us == 0.0:
-            return self._count_gray(frame, t_us)
+        if self.backend == "numba":
+            if not events and self.cfg.refractory_us == 0.0:
+                return self._count_gray(frame, t_us)
+            return self._events_gray(frame, t_us, events)
         return self.step_log(log_intensity(frame, self.cfg.log_eps), t_us, events=events)
 
-    def _count_gray(self, frame: np.ndarray, t_us: float) -> None:
-        from perception.event_kernels import count_step, thresholds
+    def _gray_setup(self, t_us: float) -> float:
+        """Checks and the threshold tables shared by the numba gray-frame paths."""
+        from perception.event_kernels import thresholds
 
         if self.ref is None:
             raise ValueError("EventSimulator.step before reset(first_frame, t_us)")
@@ -144,17 +152,51 @@ class EventSimulator:
         if not t_us > self.t_us:
             raise ValueError(f"frame time {t_us} us is not after the previous frame ({self.t_us} us)")
         if self._thr is None:
-            self._thr = tuple(np.empty_like(self.ref) for _ in range(4))
+            self._thr = tuple(np.empty_like(self.ref) for _ in range(5))
             thresholds(self.ref, self.c_pos, self.c_neg, float(self.cfg.log_eps), *self._thr)
-        gray = np.ascontiguousarray(frame).reshape(-1)
-        self.fired = count_step(gray, self.ref, self.c_pos, self.c_neg, float(self.cfg.log_eps), *self._thr,
-                                self.net_counts)
+        return t_us
+
+    def _keep_gray(self, gray: np.ndarray, t_us: float) -> None:
+        self._steps += 1
         if self._last_gray is None or self._last_gray.dtype != gray.dtype:
             self._last_gray = np.empty_like(gray)
         np.copyto(self._last_gray, gray)  # into a kept buffer: no allocation per frame
         self._last_log = None
         self.t_us = t_us
+
+    def _alloc_scratch(self) -> None:
+        n = self.height * self.width
+        self._ln_cache = (np.zeros(n), np.full(n, -2, np.int64))
+        self._fired_buf = (np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n), np.empty(n))
+
+    def _count_gray(self, frame: np.ndarray, t_us: float) -> None:
+        from perception.event_kernels import count_step
+
+        t_us = self._gray_setup(t_us)
+        gray = np.ascontiguousarray(frame).reshape(-1)
+        if self._fired_buf is None:
+            self._alloc_scratch()
+        self.fired = count_step(gray, self.ref, self.c_pos, self.c_neg, float(self.cfg.log_eps), *self._thr,
+                                self.net_counts, self._fired_buf[0])
+        self._keep_gray(gray, t_us)
         return None
+
+    def _events_gray(self, frame: np.ndarray, t_us: float, events: bool) -> np.ndarray | None:
+        from perception.event_kernels import event_step_gray
+
+        t_us = self._gray_setup(t_us)
+        gray = np.ascontiguousarray(frame).reshape(-1)
+        if self._fired_buf is None:
+            self._alloc_scratch()
+        use_log = self._last_gray is None
+        prev_log = self._last_log if use_log else self._empty
+        prev_gray = gray if use_log else self._last_gray
+        ev, self.fired = event_step_gray(
+            gray, prev_gray, prev_log, use_log, self.ref, self.c_pos, self.c_neg, float(self.cfg.log_eps),
+            *self._thr, self.t_us, t_us, float(self.cfg.refractory_us), self.last_event_us, self.net_counts,
+            self._steps, *self._ln_cache, *self._fired_buf, self.width)
+        self._keep_gray(gray, t_us)
+        return ev if events else None
 
     def step_log(self, log_frame: np.ndarray, t_us: float, *, events: bool = True) -> np.ndarray | None:
         if self.ref is None or self.last_log is None:
@@ -166,6 +208,7 @@ class EventSimulator:
         if lnew.shape != self.ref.shape:
             raise ValueError(f"log frame has {lnew.size} pixels, sensor {self.ref.size}")
         lp = self.last_log
+        self._steps += 1  # invalidates the gray event path's log cache
         self._thr = None  # the count path's thresholds are recomputed from ref when next used
         if self.backend == "numba":
             return self._step_numba(lnew, lp, t_us, events)
@@ -186,18 +229,11 @@ class EventSimulator:
         from perception.event_kernels import event_step
 
         lnew = np.ascontiguousarray(lnew)
-        pix, t, p = event_step(lnew, np.ascontiguousarray(lp), self.ref, self.c_pos, self.c_neg, self.t_us,
-                               t_us, float(self.cfg.refractory_us), self.last_event_us, self.net_counts)
+        ev = event_step(lnew, np.ascontiguousarray(lp), self.ref, self.c_pos, self.c_neg, self.t_us,
+                        t_us, float(self.cfg.refractory_us), self.last_event_us, self.net_counts, self.width)
         self._last_log, self._last_gray = lnew.copy(), None
         self.t_us = t_us
-        if not events:
-            return None
-        out = np.empty(len(t), EVENT_DTYPE)
-        out["x"] = pix % self.width
-        out["y"] = pix // self.width
-        out["t"] = t
-        out["p"] = p
-        return out
+        return ev if events else None
 
     def _fire(self, act, d, ln, lp, r, t_us, want_events):
         up = d > 0

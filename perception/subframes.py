@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from numba import njit
 
 from perception.camera import CameraConfig
 
@@ -58,15 +59,27 @@ def flow_bound_px_s(camera: CameraConfig, vel_cam_m_s: Sequence[float], rates_ca
     rot = f * ((1 + rho2) * math.hypot(wx, wy) + math.sqrt(rho2) * abs(wz))
     if depth_m is not None:
         rays = camera.rays_cam() if rays_cam is None else rays_cam
-        z = np.maximum(np.asarray(depth_m, dtype=np.float64).reshape(-1), camera.depth_min_m)
-        tu = -vx + rays[0] * vz
-        tv = -vy + rays[1] * vz
-        trans = f * float(np.max((np.hypot(tu, tv) + extra_speed_m_s * (1 + np.sqrt(rho2))) / z))
+        z = np.ascontiguousarray(depth_m, dtype=np.float32).reshape(-1)
+        trans = f * _max_translational_flow(np.ascontiguousarray(rays[0]), np.ascontiguousarray(rays[1]), z,
+                                            camera.depth_min_m, vx, vy, vz, extra_speed_m_s * (1 + math.sqrt(rho2)))
     else:
         if min_depth_m is None or not min_depth_m > 0:
             raise ValueError("flow_bound_px_s needs a depth image or min_depth_m > 0")
         trans = f * (math.hypot(vx, vy) + math.sqrt(rho2) * abs(vz) + extra_speed_m_s * (1 + math.sqrt(rho2))) / min_depth_m
     return trans + rot
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _max_translational_flow(xs, ys, z, z_min, vx, vy, vz, extra):
+    """max over pixels of (|(−v_x + x v_z, −v_y + y v_z)| + extra) / max(Z, z_min), one pass."""
+    best = 0.0
+    for i in range(len(z)):
+        tu = -vx + xs[i] * vz
+        tv = -vy + ys[i] * vz
+        val = (math.sqrt(tu * tu + tv * tv) + extra) / max(float(z[i]), z_min)
+        if val > best:
+            best = val
+    return best
 
 
 def subframe_count(cfg: SubframeConfig, flow_px_s: float, window_s: float) -> int:

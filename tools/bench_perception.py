@@ -12,11 +12,13 @@ same run as the baseline):
   with glibc's heap kept (``_keep_heap_pages``: without it every numpy temporary is a fresh
   mmap and that path runs 2–2.5× slower). The tweak is applied only here, after the numba
   measurements, never at import;
-- event synthesis on the same 346×260 video of the static flight (sub-frames 1/480 s apart):
-  events/s and ms/frame of :class:`perception.events.EventSimulator`, and of a plain
-  vectorised numpy ESIM (the events.md baseline: dense over all pixels, ESIM's crossing loop,
-  events sorted per frame) implemented below and measured in the same run, and of the numpy
-  backend of the simulator;
+- event synthesis, events/s and ms/frame of :class:`perception.events.EventSimulator`, of its
+  numpy backend and of a plain vectorised numpy ESIM (the events.md baseline: dense over all
+  pixels, ESIM's crossing loop, events sorted per frame; implemented below, measured in the
+  same run), on two 346×260 videos: the events.md CPU-anchor protocol (a smooth texture moving
+  0.5 px per frame; ``events_per_s``, the key compared with the target of 2 × 8.6 M/s) and
+  the static flight line at 17 m/s, sub-frames 1/480 s apart (``events_per_s_flight``: far
+  fewer events per frame, so per-frame costs weigh more);
 - sensor head (sub-frames + events + BEM + resize) per 30 Hz window at 17 m/s, default
   settings: real-time factor = simulated time / wall time (numpy backends: over the first
   ``--iou-windows`` windows only, it is slow);
@@ -146,33 +148,54 @@ def baseline_esim(logs: list[np.ndarray], ts: list[float], c: float) -> tuple[in
     return n_ev, time.perf_counter() - t_start
 
 
-def bench_events(scene: Scene, y: float, alt: float, n_frames: int) -> dict[str, float]:
-    cam = CameraConfig(346, 260)
-    r = Renderer(cam)
+def anchor_video(n_frames: int = 101, seed: int = 0) -> tuple[list[np.ndarray], list[float]]:
+    """The events.md CPU-anchor protocol: 346×260, a smooth texture (uniform noise blurred with
+    a σ = 1 px Gaussian, stretched to 10–245 DN) moving 0.5 px per frame, frames 1 ms apart."""
+    import cv2
+
+    h, w = 260, 346
+    rng = np.random.default_rng(seed)
+    tex = cv2.GaussianBlur(rng.random((h + 8, w + n_frames)), (0, 0), 1.0)
+    tex = (tex - tex.min()) / (tex.max() - tex.min()) * 235.0 + 10.0
+    frames = [cv2.warpAffine(tex, np.float32([[1, 0, -0.5 * i], [0, 1, 0]]), (w + n_frames, h + 8),
+                             flags=cv2.INTER_LINEAR)[4:4 + h, 4:4 + w].astype(np.float32) for i in range(n_frames)]
+    return frames, [1000.0 * i for i in range(n_frames)]
+
+
+def flight_video(scene: Scene, y: float, alt: float, n_frames: int) -> tuple[list[np.ndarray], list[float]]:
+    """346×260 frames of the 17 m/s flight line, 1/480 s apart."""
+    r = Renderer(CameraConfig(346, 260))
     dt_us = 1e6 / 480
-    frames, ts = [], []
-    for i in range(n_frames):
-        t_us = i * dt_us
-        frames.append(r.render(scene, (X0_M + 5.0 + SPEED_M_S * t_us * 1e-6, y, -alt), LEVEL_Q, t_us * 1e-6).gray)
-        ts.append(t_us)
-    logs = [log_intensity(f) for f in frames]
-    sim = EventSimulator(EventConfig(), cam.height_px, cam.width_px)
+    ts = [i * dt_us for i in range(n_frames)]
+    return [r.render(scene, (X0_M + 5.0 + SPEED_M_S * t * 1e-6, y, -alt), LEVEL_Q, t * 1e-6).gray for t in ts], ts
+
+
+def bench_events(frames: list[np.ndarray], ts: list[float], repeats: int = 3) -> dict[str, float]:
+    """EventSimulator (numba: best of ``repeats`` passes; numpy backend) and the plain numpy
+    ESIM baseline, on the same video."""
+    h, w = frames[0].shape
+    sim = EventSimulator(EventConfig(), h, w)
     sim.reset(frames[0], 0.0)
     sim.step(frames[1], ts[1])  # compile outside the timing
-    sim.reset(frames[0], 0.0)
-    t0 = time.perf_counter()
-    n_ev = sum(len(sim.step(f, t)) for f, t in zip(frames[1:], ts[1:]))
-    ours = time.perf_counter() - t0
-    npsim = EventSimulator(EventConfig(), cam.height_px, cam.width_px, backend="numpy")
+    ours = np.inf
+    for _ in range(repeats):
+        sim.reset(frames[0], 0.0)
+        t0 = time.perf_counter()
+        n_ev = sum(len(sim.step(f, t)) for f, t in zip(frames[1:], ts[1:]))
+        ours = min(ours, time.perf_counter() - t0)
+    npsim = EventSimulator(EventConfig(), h, w, backend="numpy")
     npsim.reset(frames[0], 0.0)
     t0 = time.perf_counter()
     n_np = sum(len(npsim.step(f, t)) for f, t in zip(frames[1:], ts[1:]))
     np_wall = time.perf_counter() - t0
-    sim.reset(frames[0], 0.0)
-    t0 = time.perf_counter()
-    for f, t in zip(frames[1:], ts[1:]):
-        sim.step(f, t, events=False)
-    counts = time.perf_counter() - t0
+    counts = np.inf
+    for _ in range(repeats):
+        sim.reset(frames[0], 0.0)
+        t0 = time.perf_counter()
+        for f, t in zip(frames[1:], ts[1:]):
+            sim.step(f, t, events=False)
+        counts = min(counts, time.perf_counter() - t0)
+    logs = [log_intensity(f) for f in frames]
     n_base, base = baseline_esim(logs, ts, 0.2)
     steps = len(frames) - 1
     return {"events": n_ev, "events_per_s": n_ev / ours, "ms_per_frame": 1e3 * ours / steps,
@@ -227,7 +250,8 @@ def main(render_frames: int, event_frames: int, iou_windows: int) -> int:
         u = sum(int((a | b).sum()) for a, b in zip(ref, bems[:iou_windows]))
         inter, union = inter + i, union + u
         rows.append((kind, f"y={y:+.1f} m alt={alt:.1f} m clr={clr:+.2f} m", f_nat, f_224, rtf, nsub, nref, i / max(u, 1)))
-    ev = bench_events(scenes["static"], *lines["static"][:2], event_frames)
+    ev_anchor = bench_events(*anchor_video())
+    ev = bench_events(*flight_video(scenes["static"], *lines["static"][:2], event_frames))
     _keep_heap_pages()  # numpy baseline from here on (see the module docstring)
     base_rows, base_fps = [], {"native": [], "224": []}
     base_sim, base_wall = 0.0, 0.0
@@ -249,21 +273,26 @@ def main(render_frames: int, event_frames: int, iou_windows: int) -> int:
         print(f"{k:8} {line:34} {fn:11.0f} {f2:8.0f} {rtf:9.3f} {nsub:8.1f} {nref:11.1f} {iou:8.4f}")
     for k, fn, f2, rtf in base_rows:
         print(f"{k + ' np':8} {'numpy reference backend (baseline)':34} {fn:11.0f} {f2:8.0f} {rtf:9.3f}")
-    print(f"events 346x260, {event_frames} frames 1/480 s apart, {ev['events_per_frame']:.0f} events/frame:")
-    print(f"  EventSimulator (events, sorted)    {ev['events_per_s'] / 1e6:7.2f} M events/s  {ev['ms_per_frame']:6.2f} ms/frame")
-    print(f"  EventSimulator (counts only, BEM)  {'':18} {ev['counts_ms_per_frame']:6.2f} ms/frame")
-    print(f"  EventSimulator numpy backend       {ev['numpy_sim_events_per_s'] / 1e6:7.2f} M events/s  {ev['numpy_sim_ms_per_frame']:6.2f} ms/frame")
-    print(f"  baseline plain numpy ESIM          {ev['baseline_events_per_s'] / 1e6:7.2f} M events/s  {ev['baseline_ms_per_frame']:6.2f} ms/frame"
-          f"  ({ev['baseline_events']} events vs {ev['events']})")
+    for name, e in (("events.md anchor video: 346x260, smooth texture at 0.5 px/frame, 100 steps", ev_anchor),
+                    (f"static flight video: 346x260, {event_frames} frames 1/480 s apart", ev)):
+        print(f"{name}, {e['events_per_frame']:.0f} events/frame:")
+        print(f"  EventSimulator (events, sorted)    {e['events_per_s'] / 1e6:7.2f} M events/s  {e['ms_per_frame']:6.2f} ms/frame")
+        print(f"  EventSimulator (counts only, BEM)  {'':18} {e['counts_ms_per_frame']:6.2f} ms/frame")
+        print(f"  EventSimulator numpy backend       {e['numpy_sim_events_per_s'] / 1e6:7.2f} M events/s  {e['numpy_sim_ms_per_frame']:6.2f} ms/frame")
+        print(f"  baseline plain numpy ESIM          {e['baseline_events_per_s'] / 1e6:7.2f} M events/s  {e['baseline_ms_per_frame']:6.2f} ms/frame"
+              f"  ({e['baseline_events']} events vs {e['events']})")
+    print("  target: >= 17.2 M events/s (2x the events.md anchor's 8.6 M/s plain numpy ESIM at 346x260)")
     hmean = lambda v: round(len(v) / sum(1 / f for f in v), 1)  # noqa: E731
     result = {
         "fps_224": round(len(fps["224"]) / sum(1 / f for f in fps["224"]), 1),
         "fps_native": round(len(fps["native"]) / sum(1 / f for f in fps["native"]), 1),
-        "events_per_s": round(ev["events_per_s"]),
+        "events_per_s": round(ev_anchor["events_per_s"]),
         "sensor_rtf_17ms": round(rtf_sim / rtf_wall, 3),
         "bem_iou_default": round(inter / max(union, 1), 4),
-        "baseline_events_per_s": round(ev["baseline_events_per_s"]),
-        "events_ms_per_frame": round(ev["ms_per_frame"], 3),
+        "baseline_events_per_s": round(ev_anchor["baseline_events_per_s"]),
+        "events_ms_per_frame": round(ev_anchor["ms_per_frame"], 3),
+        "events_per_s_flight": round(ev["events_per_s"]),
+        "baseline_events_per_s_flight": round(ev["baseline_events_per_s"]),
         "mean_subframes_default": {k: round(v, 1) for k, v in mean_sub.items()},
         "bem_iou_by_scene": {r[0]: round(r[7], 4) for r in rows},
         "fps_224_numpy": hmean(base_fps["224"]),

@@ -88,8 +88,8 @@ def test_that_the_vectorised_simulator_matches_the_scalar_loop_event_for_event(c
     total = 0
     for i, f in enumerate(frames[1:], 1):
         t0, t1 = (i - 1) * 700.0, i * 700.0
-        got = sim.step(f, t1)
         lg = log_intensity(f)
+        got = sim.step_log(lg, t1)  # the exact path (gray frames: test_render_kernels.py)
         want = reference_step(ref, last, last_ev, sim.c_pos, sim.c_neg, lg, t0, t1, cfg.refractory_us)
         last = lg.reshape(-1).copy()
         assert [(int(e["x"]), int(e["y"]), float(e["t"]), int(e["p"])) for e in got] == want

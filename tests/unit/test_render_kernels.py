@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from perception.camera import CameraConfig, camera_pose
-from perception.events import EventConfig, EventSimulator, log_intensity
+from perception.event_kernels import sort_events
+from perception.events import EVENT_DTYPE, EventConfig, EventSimulator, log_intensity
 from perception.render import Renderer
 from sitl.frames import euler_to_quat
 from sitl.world import Scene, StaticSpheres, generate_scene
@@ -70,16 +71,60 @@ def test_that_the_numba_event_kernel_matches_the_numpy_reference_event_for_event
     h, w = 14, 17
     frames = [rng.uniform(0, 255, (h, w)) for _ in range(20)]
     a, b = EventSimulator(cfg, h, w), EventSimulator(cfg, h, w, backend="numpy")
-    a.reset(frames[0], 0.0)
-    b.reset(frames[0], 0.0)
+    g = EventSimulator(cfg, h, w)  # numba, from gray frames (libm logarithm)
+    for sim in (a, b, g):
+        sim.reset(frames[0], 0.0)
     total = 0
     for i, f in enumerate(frames[1:], 1):
-        ea, eb = a.step(f, 500.0 * i), b.step(f, 500.0 * i)
-        assert ea.tobytes() == eb.tobytes()
+        lg = log_intensity(f)
+        ea, eb, eg = a.step_log(lg, 500.0 * i), b.step_log(lg, 500.0 * i), g.step(f, 500.0 * i)
+        assert ea.tobytes() == eb.tobytes()  # same log frames: bit for bit
         assert np.array_equal(a.ref, b.ref)
+        # gray frames: the same events; only the last bit of a logarithm may differ
+        assert np.array_equal(eg[["x", "y", "p"]], ea[["x", "y", "p"]])
+        np.testing.assert_allclose(eg["t"], ea["t"], rtol=0, atol=1e-6)
+        np.testing.assert_allclose(g.ref, a.ref, rtol=0, atol=1e-12)
         total += len(ea)
     assert total > 500
-    assert np.array_equal(a.pop_net_counts(), b.pop_net_counts())
+    na = a.pop_net_counts()
+    assert np.array_equal(na, b.pop_net_counts()) and np.array_equal(na, g.pop_net_counts())
+
+
+def test_that_the_time_sort_is_a_stable_sort_by_time():
+    rng = np.random.default_rng(4)
+    n = 5000
+    ev = np.empty(n, EVENT_DTYPE)
+    ev["t"] = 100.0 + np.round(rng.uniform(0, 50, n), 1)  # many exact ties
+    ev["t"][::97] = 100.0  # events at the step's edges
+    ev["t"][::89] = 150.0
+    ev["x"], ev["y"] = np.arange(n) % 300, np.arange(n) // 300
+    ev["p"] = rng.choice(np.array([-1, 1], np.int8), n)
+    got = sort_events(ev, 100.0, 50.0)
+    assert got.tobytes() == ev[np.argsort(ev["t"], kind="stable")].tobytes()
+
+
+@pytest.mark.parametrize("cfg", [EventConfig(), EventConfig(0.15, 0.25, threshold_sigma=0.03, seed=3)])
+def test_that_the_one_level_shortcut_of_the_count_path_counts_exactly(cfg):
+    # Sub-level steps of a smooth signal: most fired pixels cross exactly one level, which the
+    # count path decides in the intensity domain (no logarithm); big jumps and near-threshold
+    # values take the exact log-domain count. Both must give the reference's counts and levels.
+    rng = np.random.default_rng(6)
+    h, w = 30, 40
+    phase = rng.uniform(0, 2 * np.pi, (h, w))
+    amp = rng.uniform(0.05, 1.2, (h, w))  # up to ~6 levels per swing
+    frames = [(120.0 * np.exp(amp * np.sin(phase + 0.35 * i))).astype(np.float32) for i in range(80)]
+    frames[40] = frames[40] * np.float32(3.0)  # one big jump: several levels at once
+    fast, ref = EventSimulator(cfg, h, w), EventSimulator(cfg, h, w, backend="numpy")
+    fast.reset(frames[0], 0.0)
+    ref.reset(frames[0], 0.0)
+    fired = 0
+    for i, f in enumerate(frames[1:], 1):
+        fast.step(f, 10.0 * i, events=False)
+        ref.step(f, 10.0 * i, events=False)
+        fired += fast.fired
+        assert np.array_equal(fast.net_counts, ref.net_counts), i
+        np.testing.assert_allclose(fast.ref, ref.ref, rtol=0, atol=1e-12)
+    assert fired > 20 * h * w  # the shortcut was exercised on many pixels
 
 
 def test_that_the_gray_count_path_gives_the_counts_of_the_log_event_path():
