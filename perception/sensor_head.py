@@ -13,10 +13,12 @@ Buffers: the intermediate sub-frames are rendered into one scratch frame owned b
 the last one (the control instant) into fresh arrays, so a :class:`SensorOutput` stays valid
 after the next window.
 
-Default sub-frame spacing: adaptive, at most 2.5 px of image motion between rendered frames
+Default sub-frame spacing: adaptive, at most 3 px of image motion between rendered frames
 (``SubframeConfig.max_px_per_subframe``). Measured by ``tools/bench perception`` against
-1-px spacing at 17 m/s: 4 px gave a BEM IoU of 0.933 in the static medium scene, 3 px 0.951,
-2.5 px 0.957 (forest ≥ 0.98 at all three); 2.5 px keeps a margin above the 0.95 target.
+1-px spacing over the whole 17 m/s flight line (98 windows): BEM IoU 0.9675 at 3 px and 0.9715
+at 2.5 px in the static medium scene (29.1 vs 33.0 sub-frames per window), 0.985 / 0.987 in
+the forest. Over only the first 12 windows the static scene is harder (0.951 at 3 px, 0.957
+at 2.5 px). 3 px keeps the 0.95 target with the sensor head in real time on one core.
 Events are synthesised at the native resolution: a half-resolution grayscale would cut the
 rendering by 4× but its BEM, upsampled, cannot agree pixel for pixel with a native one.
 """

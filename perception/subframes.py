@@ -33,7 +33,7 @@ __all__ = ["SubframeConfig", "flow_bound_px_s", "subframe_count", "interpolate_p
 @dataclass(frozen=True)
 class SubframeConfig:
     mode: str = "adaptive"  # "adaptive" or "fixed"
-    max_px_per_subframe: float = 2.5  # BEM IoU vs 1-px spacing: see perception.sensor_head
+    max_px_per_subframe: float = 3.0  # BEM IoU vs 1-px spacing: see perception.sensor_head
     fixed_count: int = 8
     min_count: int = 1
     max_count: int = 48

@@ -21,9 +21,10 @@ same run as the baseline):
   fewer events per frame, so per-frame costs weigh more);
 - sensor head (sub-frames + events + BEM + resize) per 30 Hz window at 17 m/s, default
   settings: real-time factor = simulated time / wall time (numpy backends: over the first
-  ``--iou-windows`` windows only, it is slow);
-- BEM IoU of the default sub-frame setting against 1-pixel sub-frame spacing over the first
-  ``--iou-windows`` windows of each scene (Σ intersections / Σ unions).
+  ``--numpy-windows`` windows only, it is slow);
+- BEM IoU of the default sub-frame setting against 1-pixel sub-frame spacing over the whole
+  flight of each scene (or the first ``--iou-windows``), Σ intersections / Σ unions, per
+  scene and over both.
 
 The last line printed is one JSON object with keys fps_224, fps_native, events_per_s,
 sensor_rtf_17ms, bem_iou_default (plus a few extra keys).
@@ -222,7 +223,7 @@ def run_head(scene: Scene, y: float, alt: float, sub: SubframeConfig, n_windows:
     return (n_windows / 30) / wall, bems, float(np.mean(ns))
 
 
-def main(render_frames: int, event_frames: int, iou_windows: int) -> int:
+def main(render_frames: int, event_frames: int, iou_windows: int, numpy_windows: int) -> int:
     try:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     except (AttributeError, OSError):
@@ -231,6 +232,7 @@ def main(render_frames: int, event_frames: int, iou_windows: int) -> int:
     scenes = {k: generate_scene(k, seed) for k in ("static", "forest")}
     lines = {k: flight_line(s) for k, s in scenes.items()}
     n_windows = int((X1_M - X0_M) / SPEED_M_S * 30)
+    iou_windows = min(iou_windows, n_windows) if iou_windows > 0 else n_windows
     rows, fps = [], {"native": [], "224": []}
     rtf_sim, rtf_wall, inter, union = 0.0, 0.0, 0, 0
     mean_sub = {}
@@ -260,11 +262,11 @@ def main(render_frames: int, event_frames: int, iou_windows: int) -> int:
         f_nat = bench_render(s, y, alt, CameraConfig(), max(render_frames // 4, 2), backend="numpy", repeats=1)
         f_224 = bench_render(s, y, alt, CameraConfig().with_size(224, 224), max(render_frames // 4, 2), backend="numpy",
                              repeats=1)
-        rtf, _, _ = run_head(s, y, alt, SubframeConfig(), iou_windows, backend="numpy")
+        rtf, _, _ = run_head(s, y, alt, SubframeConfig(), numpy_windows, backend="numpy")
         base_fps["native"].append(f_nat)
         base_fps["224"].append(f_224)
-        base_sim += iou_windows / 30
-        base_wall += (iou_windows / 30) / rtf
+        base_sim += numpy_windows / 30
+        base_wall += (numpy_windows / 30) / rtf
         base_rows.append((kind, f_nat, f_224, rtf))
 
     print(f"perception benchmark, 1 core, seed {seed}, {SPEED_M_S} m/s, {n_windows} windows of 1/30 s per scene")
@@ -308,11 +310,12 @@ def cli() -> int:
     p = argparse.ArgumentParser(description="perception benchmark (one core)")
     p.add_argument("--render-frames", type=int, default=200, help="frames per render measurement")
     p.add_argument("--event-frames", type=int, default=200, help="frames of the 346x260 event video")
-    p.add_argument("--iou-windows", type=int, default=12, help="windows per scene for the BEM IoU")
+    p.add_argument("--iou-windows", type=int, default=0, help="windows per scene for the BEM IoU (0: the whole flight)")
+    p.add_argument("--numpy-windows", type=int, default=12, help="windows per scene for the numpy sensor-head baseline")
     a = p.parse_args()
-    if min(a.render_frames, a.event_frames, a.iou_windows) < 2:
-        p.error("frame and window counts must be >= 2")
-    return main(a.render_frames, a.event_frames, a.iou_windows)
+    if min(a.render_frames, a.event_frames, a.numpy_windows) < 2 or a.iou_windows == 1 or a.iou_windows < 0:
+        p.error("frame and window counts must be >= 2 (--iou-windows 0: all)")
+    return main(a.render_frames, a.event_frames, a.iou_windows, a.numpy_windows)
 
 
 if __name__ == "__main__":
