@@ -27,7 +27,7 @@ from policy.interface import Command, Observation
 
 __all__ = [
     "FeasibilityConfig", "ScoreConfig", "ObstacleModel", "Evaluation", "CandidateExpert",
-    "score_candidates", "relax_and_select", "frame_axes", "StraightLine",
+    "score_candidates", "relax_and_select", "relax_horizon_and_select", "frame_axes", "StraightLine",
 ]
 
 _BROAD_PAD_M = 2.5  # broad phase: obstacles farther than this from a path's box only saturate s_safety
@@ -56,6 +56,12 @@ class FeasibilityConfig:
     # trapped_speed_factor * v_set instead of v_set. 1.0: never slow down (paper).
     trapped_speed_factor: float = 1.0
     trapped_margin_m: float = 0.0
+    # when no candidate keeps horizon_margin_m over its whole path, judge them over a shorter
+    # horizon (the first k of path_samples pieces, k = J-1 .. 1) before relaxing the margin
+    # further: an obstacle 15 m ahead can still be dodged later, one 3 m ahead cannot. False:
+    # the paper's rule (relax the margin over the whole path until a command exists).
+    relax_horizon: bool = True
+    horizon_margin_m: float = 0.1
 
     def __post_init__(self) -> None:
         if not self.relax_step_m > 0:
@@ -202,15 +208,18 @@ class ObstacleModel:
     def path_clearance(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
                        t_s: float, speed_m_s: float) -> np.ndarray:
         """Clearance (C,) of the flight toward waypoints ``p + length·d`` (d unit, (C, 3))."""
+        return self.piece_clearance(p, v0, d, length, t_s, speed_m_s).min(axis=1)
+
+    def piece_clearance(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
+                        t_s: float, speed_m_s: float) -> np.ndarray:
+        """Clearance (C, J) of each of the ``path_samples`` pieces of every candidate's flight."""
         cfg = self.cfg
         speed = max(speed_m_s, 0.5)
         tau, pos = self.predicted_path(p, np.asarray(v0, dtype=np.float64), d, length, speed)
-        C = len(d)
-        chord = pos[:, [0, -1]] if cfg.path_model == "segment" else pos  # static: one exact piece
-        J1 = chord.shape[1]
-        a, b = chord[:, :-1].reshape(-1, 3), chord[:, 1:].reshape(-1, 3)
+        C, J = len(d), pos.shape[1] - 1
+        a, b = pos[:, :-1].reshape(-1, 3), pos[:, 1:].reshape(-1, 3)
         lo, hi = pos.reshape(-1, 3).min(axis=0), pos.reshape(-1, 3).max(axis=0)
-        best = np.full(C, np.inf)
+        best = np.full((C, J), np.inf)
         pad = _BROAD_PAD_M
         if len(self.sr):
             i0, i1 = np.searchsorted(self.sx, (lo[0] - pad - self.sr_max, hi[0] + pad + self.sr_max))
@@ -218,7 +227,7 @@ class ObstacleModel:
             near = np.all((c > lo - pad - r[:, None]) & (c < hi + pad + r[:, None]), axis=1)
             if near.any():
                 dist = _pieces_point_dist(a, b, c[near]) - r[near]
-                best = dist.min(axis=1).reshape(C, J1 - 1).min(axis=1)
+                best = dist.min(axis=1).reshape(C, J)
         if len(self.cr):
             i0, i1 = np.searchsorted(self.cx, (lo[0] - pad - self.cr_max, hi[0] + pad + self.cr_max))
             c, r, h = self.cxy[i0:i1], self.cr[i0:i1], self.ch[i0:i1]
@@ -228,39 +237,40 @@ class ObstacleModel:
                 # a piece entirely above a trunk's top clears it by the height difference
                 above = np.minimum(-a[:, 2], -b[:, 2])[:, None] - h[near][None, :]
                 dist = np.where(above > 0, np.hypot(np.maximum(dist, 0.0), above), dist)
-                best = np.minimum(best, dist.min(axis=1).reshape(C, J1 - 1).min(axis=1))
+                best = np.minimum(best, dist.min(axis=1).reshape(C, J))
         if len(self.dr):
             best = np.minimum(best, self._dynamic_clearance(pos, t_s + tau, lo, hi))
         best = best - cfg.vehicle_radius_m
         if cfg.include_bounds and self.course is not None:
-            best = np.minimum(best, self.bounds_clearance(pos))
+            m = self.bounds_clearance_samples(pos)
+            best = np.minimum(best, np.minimum(m[:, :-1], m[:, 1:]))
         return best
 
     def _dynamic_clearance(self, pos: np.ndarray, t_abs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """Interval by interval: vehicle and obstacle both move linearly between samples, so the
+        """Per piece (C, J): vehicle and obstacle both move linearly between samples, so the
         closest approach is the distance of the relative segment to the origin (exact)."""
         pad = _BROAD_PAD_M
         cmin, cmax = self.dynamic_swept_box(float(t_abs.min()), float(t_abs.max()))
         r = self.dr
         near = np.flatnonzero(np.all((cmax > lo - pad - r[:, None]) & (cmin < hi + pad + r[:, None]), axis=1))
         if len(near) == 0:
-            return np.full(len(pos), np.inf)
+            return np.full((len(pos), pos.shape[1] - 1), np.inf)
         cen, r = self.dynamic_centers(t_abs, near), r[near]  # (C, J+1, N, 3)
         e = pos[:, :-1, None, :] - cen[:, :-1]  # (C, J, N, 3) relative at interval start
         g = pos[:, 1:, None, :] - cen[:, 1:] - e
         gg = np.einsum("cjnk,cjnk->cjn", g, g)
         s = np.clip(-np.einsum("cjnk,cjnk->cjn", e, g) / np.maximum(gg, 1e-12), 0.0, 1.0)
         q = e + s[..., None] * g
-        return (np.sqrt(np.einsum("cjnk,cjnk->cjn", q, q)) - r).min(axis=(1, 2))
+        return (np.sqrt(np.einsum("cjnk,cjnk->cjn", q, q)) - r).min(axis=2)
 
-    def bounds_clearance(self, pos: np.ndarray) -> np.ndarray:
-        """Distance (C,) from the sampled paths (C, J+1, 3) to the side walls, ground and ceiling,
-        minus the vehicle radius. The x faces are not walls to the planner: waypoints may lie
-        past the goal."""
+    def bounds_clearance_samples(self, pos: np.ndarray) -> np.ndarray:
+        """Distance (C, J+1) from the path samples (C, J+1, 3) to the side walls, ground and
+        ceiling, minus the vehicle radius. The x faces are not walls to the planner: waypoints
+        may lie past the goal. (The walls are planes, so a piece's minimum is at an end.)"""
         b = self.course
         y, alt = pos[..., 1], -pos[..., 2]
         m = np.minimum(np.minimum(y - b.y_min_m, b.y_max_m - y), np.minimum(alt - b.alt_min_m, b.alt_max_m - alt))
-        return m.min(axis=1) - self.cfg.vehicle_radius_m
+        return m - self.cfg.vehicle_radius_m
 
 
 def score_candidates(p: np.ndarray, d: np.ndarray, length: np.ndarray, clearance: np.ndarray,
@@ -295,16 +305,37 @@ def relax_and_select(clearance: np.ndarray, score: np.ndarray, cfg: FeasibilityC
     return int(np.argmax(clearance)), cfg.d_safety_m - cfg.max_relax_steps * cfg.relax_step_m, cfg.max_relax_steps
 
 
+def relax_horizon_and_select(pieces: np.ndarray, score: np.ndarray, score_of, cfg: FeasibilityConfig
+                             ) -> tuple[int, float, int, int]:
+    """(index, margin, relaxation steps, horizon in pieces). When some candidate keeps
+    ``horizon_margin_m`` over its whole path (C, J pieces), exactly :func:`relax_and_select`.
+    Otherwise the candidates are judged over the longest horizon of the first k < J pieces
+    that some candidate keeps that margin over (k = 1 when none does), rescored with that
+    horizon's clearance by ``score_of``, then :func:`relax_and_select`."""
+    whole = pieces.min(axis=1)
+    J = pieces.shape[1]
+    if float(whole.max()) > cfg.horizon_margin_m:
+        return (*relax_and_select(whole, score, cfg), J)
+    cum = np.minimum.accumulate(pieces, axis=1)
+    k = J - 1
+    while k > 1 and float(cum[:, k - 1].max()) <= cfg.horizon_margin_m:
+        k -= 1
+    clear = cum[:, k - 1]
+    return (*relax_and_select(clear, score_of(clear), cfg), k)
+
+
 @dataclass
 class Evaluation:
     """One planning decision, kept on the expert as ``last`` for tests, plots and debugging."""
 
     waypoints_ned_m: np.ndarray  # (C, 3)
-    clearance_m: np.ndarray  # (C,)
+    clearance_m: np.ndarray  # (C,) over the whole path
     score: np.ndarray  # (C,)
     index: int = -1
     margin_m: float = math.nan
     relax_steps: int = 0
+    piece_clearance_m: np.ndarray | None = None  # (C, J) per path piece
+    horizon_pieces: int = 0  # pieces the choice was judged over (J: the whole path)
 
 
 class CandidateExpert:
@@ -362,12 +393,24 @@ class CandidateExpert:
             check = np.maximum(length, max(self.feas.lookahead_min_m, self.feas.lookahead_time_s * speed))
         if math.isfinite(self.feas.lookahead_max_m):
             check = np.minimum(check, self.feas.lookahead_max_m)
-        clear = self.model.path_clearance(p, np.asarray(obs.state.vel_ned_m_s, dtype=np.float64), d, check,
-                                          obs.t_s, speed)
+        pieces = self.model.piece_clearance(p, np.asarray(obs.state.vel_ned_m_s, dtype=np.float64), d, check,
+                                            obs.t_s, speed)
+        clear = pieces.min(axis=1)
         axis = self.sampling_axis(np.asarray(obs.state.vel_ned_m_s))
         goal = np.array([max(obs.goal_x_m, p[0] + float(length.max())), 0.0, -obs.hold_alt_m])
+        self._score_args = (p, d, length, axis, goal, obs.hold_alt_m)
         sc = score_candidates(p, d, length, clear, axis, goal, obs.hold_alt_m, self.score_cfg)
-        return Evaluation(wp, clear, sc)
+        return Evaluation(wp, clear, sc, piece_clearance_m=pieces, horizon_pieces=pieces.shape[1])
+
+    def select(self, ev: Evaluation) -> None:
+        """Fill ``ev.index``/``margin_m``/``relax_steps``/``horizon_pieces`` (see FeasibilityConfig)."""
+        if not self.feas.relax_horizon or ev.piece_clearance_m is None:
+            ev.index, ev.margin_m, ev.relax_steps = relax_and_select(ev.clearance_m, ev.score, self.feas)
+            return
+        p, d, length, axis, goal, alt = self._score_args
+        ev.index, ev.margin_m, ev.relax_steps, ev.horizon_pieces = relax_horizon_and_select(
+            ev.piece_clearance_m, ev.score,
+            lambda clear: score_candidates(p, d, length, clear, axis, goal, alt, self.score_cfg), self.feas)
 
     def feas_speed_floor(self) -> float:
         return 1.0
@@ -377,7 +420,7 @@ class CandidateExpert:
         p = np.asarray(obs.state.pos_ned_m, dtype=np.float64)
         axes = frame_axes(self.sampling_axis(np.asarray(obs.state.vel_ned_m_s)))
         ev = self.evaluate(obs, self.waypoints(p, axes))
-        ev.index, ev.margin_m, ev.relax_steps = relax_and_select(ev.clearance_m, ev.score, self.feas)
+        self.select(ev)
         self.last = ev
         d = ev.waypoints_ned_m[ev.index] - p
         d = d / max(float(np.linalg.norm(d)), 1e-9)

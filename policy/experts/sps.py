@@ -37,7 +37,7 @@ PHI_MAX_DEFAULT = math.pi / 6  # ours (30°), see README.md "SPS defaults vs the
 SPS_PRESETS: dict[str, dict] = {
     "paper": dict(phi_max_rad=PHI_MAX_PAPER, n_per_direction=8, directions="paper", axis="course",
                   radius_m=None, launch_accel_m_s2=math.inf, lookahead_min_m=0.0, lookahead_time_s=0.0,
-                  lookahead_max_m=math.inf, trapped_speed_factor=1.0),
+                  lookahead_max_m=math.inf, trapped_speed_factor=1.0, relax_horizon=False),
 }
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from policy.experts import GridExpert, SpsConfig, SpsExpert, make_policy
-from policy.experts.common import FeasibilityConfig, relax_and_select
+from policy.experts.common import FeasibilityConfig, relax_and_select, relax_horizon_and_select
 from policy.experts.sps import PHI_MAX_DEFAULT, PHI_MAX_PAPER, SPS_PRESETS, sps_angles, sps_waypoints
 from policy.interface import Observation
 from policy.sweep import wilson_interval
@@ -61,8 +61,9 @@ def test_that_a_sphere_on_the_straight_path_blocks_the_straight_candidates_and_t
     straight = np.isclose(np.linalg.norm(rel[:, 1:], axis=1), 0.0)
     assert straight.sum() == 4
     margin = pol.feas.d_safety_m
-    # the chord passes through the centre: clearance = -(radius + vehicle radius)
-    np.testing.assert_allclose(ev.clearance_m[straight], -(radius + 0.15), atol=1e-9)
+    # the chord passes through the centre: clearance = -(radius + vehicle radius); the squared
+    # distance (|c - a|² ~ 1e2 m² cancelling to 0) carries ~1e-13 m² of rounding: ~3e-7 m after sqrt
+    np.testing.assert_allclose(ev.clearance_m[straight], -(radius + 0.15), atol=1e-6)
     assert not np.any(ev.clearance_m[straight] > margin)
     assert ev.relax_steps == 0 and ev.clearance_m[ev.index] > margin
     d = np.asarray(cmd.vel_ned_m_s)
@@ -86,9 +87,10 @@ def test_that_with_every_candidate_blocked_the_margin_relaxes_in_0_2_m_steps():
     idx, margin, steps = relax_and_select(clear2, np.array([0.0, 1.0]), cfg)  # -0.5 admits both: best score
     assert steps == 5 and math.isclose(margin, -0.5, abs_tol=1e-12) and idx == 1
     # a whole wall of spheres across the course: the expert relaxes and still commands v_set
+    # (the paper's rule: the margin over the whole path, no horizon relaxation)
     ys, zs = np.meshgrid(np.arange(-10, 10.5, 1.0), np.arange(0.0, 10.5, 1.0))
     wall = np.column_stack([np.full(ys.size, 14.0), ys.ravel(), -zs.ravel()])
-    pol = SpsExpert()
+    pol = SpsExpert(SpsConfig(feasibility=FeasibilityConfig(relax_horizon=False)))
     pol.reset(_scene(wall, np.full(len(wall), 0.8)), V_SET)
     cmd = pol.act(_obs())
     ev = pol.last
@@ -97,6 +99,35 @@ def test_that_with_every_candidate_blocked_the_margin_relaxes_in_0_2_m_steps():
     assert math.isclose(ev.margin_m, expect, abs_tol=1e-12)
     assert ev.clearance_m.max() > ev.margin_m and not np.any(ev.clearance_m > ev.margin_m + 0.2)
     assert math.isclose(np.linalg.norm(cmd.vel_ned_m_s), V_SET, rel_tol=1e-9)
+
+
+def test_that_when_every_path_is_blocked_the_horizon_relaxation_prefers_the_later_obstacle():
+    # Candidate 0 is blocked right away but the least over its whole path; candidate 1 is clear
+    # for four of six pieces, then deep in an obstacle; candidate 2 for two pieces. The paper's
+    # rule (margin over the whole path) takes 0; the horizon rule judges the first 4 pieces.
+    pieces = np.array([[-0.3, -0.3, 0.8, 0.8, 0.8, 0.8],
+                       [1.0, 1.0, 0.9, 0.6, -0.9, -0.9],
+                       [1.0, 0.7, -1.0, 1.0, 1.0, 1.0]])
+    score = np.zeros(3)
+    seen = []
+
+    def score_of(clear):
+        seen.append(clear.copy())
+        return np.zeros(len(clear))
+
+    paper = FeasibilityConfig(relax_horizon=False)
+    assert relax_and_select(pieces.min(axis=1), score, paper)[0] == 0
+    idx, margin, steps, k = relax_horizon_and_select(pieces, score, score_of, FeasibilityConfig())
+    assert (idx, k) == (1, 4) and math.isclose(margin, 0.5, abs_tol=1e-12) and steps == 0
+    np.testing.assert_array_equal(seen[0], [-0.3, 0.6, -1.0])  # rescored on the 4-piece horizon
+    # a candidate clear over the whole path: the paper's rule unchanged, whole horizon
+    clear_path = np.vstack([pieces, np.full(6, 0.2)])
+    idx, margin, steps, k = relax_horizon_and_select(clear_path, np.zeros(4), score_of, FeasibilityConfig())
+    assert (idx, k, steps) == (3, 6, 2) and math.isclose(margin, 0.1, abs_tol=1e-12)
+    # nobody keeps the margin even over the first piece: judged over one piece
+    idx, _, _, k = relax_horizon_and_select(np.full((2, 6), -0.5) - np.array([[0.0], [0.1]]), np.zeros(2),
+                                            score_of, FeasibilityConfig())
+    assert (idx, k) == (0, 1)
 
 
 def test_that_grid_and_sps_score_the_same_candidate_identically():
@@ -182,7 +213,7 @@ def test_that_the_look_ahead_flag_checks_past_the_sphere_and_leaves_the_grid_unc
         p.act(obs)
     straight = np.isclose(np.linalg.norm((short.last.waypoints_ned_m - np.array(POS))[:, 1:], axis=1), 0.0)
     assert np.all(short.last.clearance_m[straight] > 2.0)  # the 5 m chord ends 2.6 m before the surface
-    np.testing.assert_allclose(far.last.clearance_m[straight], -(0.4 + 0.15), atol=1e-9)  # checked to 10 m
+    np.testing.assert_allclose(far.last.clearance_m[straight], -(0.4 + 0.15), atol=1e-6)  # checked to 10 m
     np.testing.assert_array_equal(short.last.waypoints_ned_m, far.last.waypoints_ned_m)  # same waypoints
     # every grid waypoint is >= 8 m away, so an 8 m minimum look-ahead changes nothing for the grid
     g0, g8 = GridExpert(), make_policy("grid", lookahead_min_m=8.0)
