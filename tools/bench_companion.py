@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import signal
 import subprocess
 import sys
 import tempfile
@@ -28,6 +27,7 @@ _bootstrap.ensure_venv()
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from stack import Stack  # noqa: E402
 
 ROOT = _bootstrap.ROOT
 
@@ -43,33 +43,21 @@ def _vm_hwm_mb(pid: int) -> float:
 
 
 def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path) -> dict:
-    n = 6
-    ep = f"tcp/127.0.0.1:{17450 + n}"
-    lat_csv = tmp / "latency.csv"
-    procs = {}
-
-    def start(name, args):
-        procs[name] = subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, stdout=open(tmp / f"{name}.log", "w"),
-                                       stderr=subprocess.STDOUT, start_new_session=True)
-
-    start("sitl", ["sitl", "--instance", str(n), "--scene", scene, "--zenoh-listen", ep, "--latency-log", str(lat_csv)])
-    time.sleep(1.0)
     from policy.runtime import OnnxPolicyRuntime
 
-    size = OnnxPolicyRuntime(model).image_size_px
-    start("perception", ["perception", "--vehicle", f"quad{n}", "--zenoh-connect", ep, "--size", str(size)])
-    start("companion", ["autopilot_bridge", "--model", str(model), "--mavlink", f"udpin:127.0.0.1:{14540 + n}",
-                        "--vehicle", f"quad{n}", "--zenoh-connect", ep, "--speed-mps", str(speed)])
+    lat_csv = tmp / "latency.csv"
+    stack = Stack(tmp, instance=6)
+    stack.start_sitl(scene, "--latency-log", str(lat_csv))
+    stack.start_perception(OnnxPolicyRuntime(model).image_size_px)
+    stack.start_companion(model, speed)
+    procs = stack.procs
     rss = float("nan")
     t_end = time.monotonic() + seconds
     while time.monotonic() < t_end:  # sample while it runs (the companion exits at the goal)
         time.sleep(0.5)
         if procs["companion"].poll() is None:
             rss = max(_vm_hwm_mb(procs["companion"].pid), rss) if rss == rss else _vm_hwm_mb(procs["companion"].pid)
-    for p in reversed(list(procs.values())):
-        p.send_signal(signal.SIGINT)
-    for p in procs.values():
-        p.wait(timeout=30)
+    stack.stop(grace_s=30.0)
     lat = pd.read_csv(lat_csv)
     # one sample per frame: its first setpoint (the companion re-sends the last command to keep
     # >= 20 Hz when no new frame came, and those repeats are not new decisions)

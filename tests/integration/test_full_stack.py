@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-import zenoh
 
 from policy.export import export_onnx
 from policy.frames import SensorFrames
@@ -21,10 +20,10 @@ from policy.runner import FlightConfig, fly
 from policy.runtime import OnnxPolicyRuntime
 from policy.student import StudentPolicy
 from perception.sensor_head import SensorHeadConfig
-from sitl.bus import zenoh_config
-from sitl.msgs import VehicleState, state_key
-from sitl.world import scene_from_spec
 from tests.conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "tools"))
+from stack import Stack  # noqa: E402  (tools/stack.py: the same launch as tools/fly)
 
 SIZE = 32
 SCENE = "forest:2000002"
@@ -96,25 +95,15 @@ def test_that_mavsdk_sees_offboard_flight_and_stale_frames_make_the_companion_ho
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.telemetry.telemetry import FlightMode, Telemetry
 
-    n = 4
-    ep = f"tcp/127.0.0.1:{17450 + n}"
     logs = tmp_path
-    procs = {}
-
-    def start(name, args):
-        procs[name] = subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, stdout=open(logs / f"{name}.log", "w"),
-                                       stderr=subprocess.STDOUT, start_new_session=True)
-
-    states: list[VehicleState] = []
+    stack = Stack(logs, instance=4)
+    procs = stack.procs
     mav = None
     try:
-        start("sitl", ["sitl", "--instance", str(n), "--scene", "static:2000004", "--zenoh-listen", ep])
-        time.sleep(1.0)
+        stack.start_sitl("static:2000004")
         # a 160x120 camera keeps perception comfortably real time on a loaded 2-core machine
-        start("perception", ["perception", "--vehicle", f"quad{n}", "--zenoh-connect", ep, "--size", str(SIZE),
-                             "--width", "160", "--height", "120"])
-        start("companion", ["autopilot_bridge", "--model", str(model_path), "--mavlink", f"udpin:127.0.0.1:{14540 + n}",
-                            "--vehicle", f"quad{n}", "--zenoh-connect", ep, "--speed-mps", "3", "-v"])
+        stack.start_perception(SIZE, "--width", "160", "--height", "120")
+        stack.start_companion(model_path, 3.0, "-v")
         mav = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         mav.add_any_connection("udpin://127.0.0.1:14550")
         system = mav.first_autopilot(20.0)
@@ -143,11 +132,7 @@ def test_that_mavsdk_sees_offboard_flight_and_stale_frames_make_the_companion_ho
     finally:
         if mav is not None:
             mav.destroy()
-        for p in reversed(list(procs.values())):
-            if p.poll() is None:
-                p.send_signal(signal.SIGCONT)
-                p.send_signal(signal.SIGINT)
-        codes = {k: p.wait(timeout=20) for k, p in procs.items()}
+        codes = stack.stop(grace_s=20.0)
     companion_log = (logs / "companion.log").read_text()
     assert "companion hold" in companion_log or "holding: perception frame" in companion_log, companion_log
     assert codes["sitl"] == 0 and codes["perception"] == 0, codes
