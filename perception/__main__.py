@@ -8,14 +8,21 @@ Rules, one per line:
 - Scene: queried at start, retried every ``scene_retry_s`` until the SITL answers; an error
   reply (a SITL without ``--scene``) or no answer within ``scene_timeout_s`` is a
   :class:`PerceptionError` (exit code 2, with the reason).
-- Free running: latest-only. The subscriber keeps only the newest state; each rendered window
-  spans from the previous rendered state to that one (the sub-frame count adapts to the span).
+- Frames are published on the control grid: one per ``1 / frame_rate_hz`` of simulated time
+  (default 30 Hz, the SITL's control rate; the SITL always publishes the states at those
+  instants). Each frame's BEM covers the whole control window since the previous frame, as
+  in training (policy.frames). States in between (the SITL's ``--state-rate``, default 100 Hz)
+  are rendered as they arrive (:meth:`SensorHead.advance`: true intermediate poses, events
+  pending), so at a control instant only the span since the last state is left to render.
+- Free running: latest-only. The subscriber keeps only the newest state; a dropped state only
+  makes the next span longer (the sub-frame count adapts to the span); a frame is published
+  for the first state at or past each control instant.
 - Lockstep (``lockstep=True``): every state is rendered, in arrival order (a FIFO), because the
   SITL waits for the companion's answer to each control period's frame.
 - The first state after a start, or a state older than the last one (the SITL restarted), resets
   the head and publishes a frame with an all-zero BEM (``n_subframes`` = 0); a repeated ``t_us``
   (the lockstep SITL repeats its boundary state while it waits) republishes the frame already
-  rendered for that instant, so a companion that missed it can still answer.
+  published for that instant, so a companion that missed it can still answer.
 - Frames carry the ``t_us`` and pose of the state they were rendered from; the publisher drops
   (congestion control DROP) rather than queue, so a slow subscriber gets the newest frame.
 - SIGINT / SIGTERM: finish the current window, close the session, return 0.
@@ -28,6 +35,7 @@ from __future__ import annotations
 import argparse
 import collections
 import logging
+import math
 import signal
 import sys
 import threading
@@ -66,6 +74,7 @@ class PerceptionConfig:
     camera: CameraConfig = DEFAULT_CAMERA
     subframes: SubframeConfig = field(default_factory=SubframeConfig)
     lockstep: bool = False
+    frame_rate_hz: float = 30.0  # frames on this grid of simulated time (the SITL's control rate)
     scene_timeout_s: float = 30.0
     scene_retry_s: float = 0.5
     max_windows: int = 0  # stop after this many published frames (tests); 0 = run until a signal
@@ -79,6 +88,8 @@ class PerceptionConfig:
             raise ValueError("scene_timeout_s and scene_retry_s must be > 0")
         if self.max_windows < 0:
             raise ValueError("max_windows must be >= 0")
+        if not 0 < self.frame_rate_hz <= 1000:
+            raise ValueError(f"frame rate must be in (0, 1000] Hz, got {self.frame_rate_hz}")
 
 
 def query_scene(session: zenoh.Session, vehicle: str, timeout_s: float, retry_s: float,
@@ -164,7 +175,9 @@ def main(cfg: PerceptionConfig) -> int:
 def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQueue,
          pub: zenoh.Publisher, stop: threading.Event) -> int:
     cam = cfg.camera
+    period_us = 1e6 / cfg.frame_rate_hz
     last: VehicleState | None = None
+    last_frame_t_us, next_frame_us = -1, math.inf
     last_payload = b""
     seq = 0
     while not stop.is_set() and not (cfg.max_windows and seq >= cfg.max_windows):
@@ -172,13 +185,20 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
         if st is None:
             continue
         if last is not None and st.t_us == last.t_us:
-            pub.put(last_payload)  # a repeated state: nothing new to render, say it again
+            if st.t_us == last_frame_t_us:
+                pub.put(last_payload)  # a repeated state: nothing new to render, say it again
             continue
         if last is None or st.t_us < last.t_us:
             out = head.reset(scene, st)  # first state, or the SITL's clock restarted
-        else:
+        elif st.t_us + 1 >= next_frame_us:  # 1 µs: the SITL's integer clock floors the grid
             out = head.window(scene, st)
+        else:
+            head.advance(scene, st)
+            last = st
+            continue
         last = st
+        last_frame_t_us = st.t_us
+        next_frame_us = (math.floor((st.t_us + 1) / period_us) + 1) * period_us
         msg = PerceptionFrame.from_network_input(seq, st.t_us, st.pos_ned_m, st.q_frd_to_ned, out.net_depth,
                                                  out.net_bem, width_px=cam.width_px, height_px=cam.height_px,
                                                  n_subframes=out.n_subframes, depth_min_m=cam.depth_min_m,
@@ -202,6 +222,7 @@ def cli(argv: list[str] | None = None) -> int:
     ap.add_argument("--width", type=int, default=DEFAULT_CAMERA.width_px, help="native camera width, px")
     ap.add_argument("--height", type=int, default=DEFAULT_CAMERA.height_px, help="native camera height, px")
     ap.add_argument("--lockstep", action="store_true", help="render every state in order (SITL --lockstep)")
+    ap.add_argument("--frame-rate", type=float, default=30.0, help="frames per second of simulated time (the SITL's control rate)")
     ap.add_argument("--scene-timeout", type=float, default=30.0, help="seconds to wait for the SITL's scene")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
@@ -210,6 +231,7 @@ def cli(argv: list[str] | None = None) -> int:
         cfg = PerceptionConfig(vehicle=a.vehicle, zenoh_connect=_endpoints(a.zenoh_connect),
                                zenoh_listen=_endpoints(a.zenoh_listen), network_size_px=a.size,
                                camera=DEFAULT_CAMERA.with_size(a.width, a.height), lockstep=a.lockstep,
+                               frame_rate_hz=a.frame_rate,
                                scene_timeout_s=a.scene_timeout)
     except ValueError as e:
         ap.error(str(e))

@@ -79,6 +79,8 @@ class SensorHead:
         self._scratch = self.renderer.new_frame()
         self._last: VehicleState | None = None
         self._last_depth: np.ndarray | None = None
+        self._pending_subframes = 0  # rendered since the last window (advance spans included)
+        self._pending_events: list[np.ndarray] = []
 
     def reset(self, scene: Scene, state: VehicleState) -> SensorOutput:
         """Start (or restart) at ``state``: the event references are its grayscale. Returns its
@@ -86,6 +88,7 @@ class SensorHead:
         frame = self.renderer.render(scene, state.pos_ned_m, state.q_frd_to_ned, state.t_us * 1e-6)
         self.events.reset(frame.gray, float(state.t_us))
         self._last, self._last_depth = state, frame.depth_m
+        self._pending_subframes, self._pending_events = 0, []
         bem = np.zeros(frame.depth_m.shape, np.uint8)
         cam = self.cfg.camera
         nd, nb = network_input(frame.depth_m, bem, depth_min_m=cam.depth_min_m, depth_max_m=cam.depth_max_m,
@@ -103,9 +106,10 @@ class SensorHead:
                                          extra_speed_m_s=self.cfg.max_obstacle_speed_m_s, rays_cam=self._rays))
         return subframe_count(self.cfg.subframes, max(flows), dt_s)
 
-    def window(self, scene: Scene, state: VehicleState, *, keep_events: bool = False,
-               n_subframes: int | None = None) -> SensorOutput:
-        """Advance to ``state`` (a later time than the last call) and encode the window."""
+    def _span(self, scene: Scene, state: VehicleState, keep_events: bool, n_subframes: int | None,
+              final_fresh: bool):
+        """Render the sub-frames from the last state to ``state`` (poses: Hermite position and
+        slerp attitude between the two) and feed them to the event model."""
         if self._last is None:
             raise ValueError("SensorHead.window before reset(scene, state)")
         a = self._last
@@ -115,7 +119,6 @@ class SensorHead:
         dt_s = (state.t_us - a.t_us) * 1e-6
         v0 = np.nan_to_num(np.asarray(a.vel_ned_m_s, dtype=np.float64))
         v1 = np.nan_to_num(np.asarray(state.vel_ned_m_s, dtype=np.float64))
-        evs = []
         frame = None
         for i in range(1, n + 1):
             tau = i / n
@@ -125,15 +128,35 @@ class SensorHead:
                 pos, q = interpolate_pose(a.pos_ned_m, v0, a.q_frd_to_ned, state.pos_ned_m, v1,
                                           state.q_frd_to_ned, dt_s, tau)
             t_us = a.t_us + tau * (state.t_us - a.t_us)
-            frame = self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if i == n else self._scratch)
+            fresh = final_fresh and i == n
+            frame = self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if fresh else self._scratch)
             ev = self.events.step(frame.gray, t_us, events=keep_events)
             if keep_events and ev is not None:
-                evs.append(ev)
+                self._pending_events.append(ev)
         assert frame is not None
+        self._last, self._last_depth = state, frame.depth_m
+        self._pending_subframes += n
+        return frame
+
+    def advance(self, scene: Scene, state: VehicleState, *, keep_events: bool = False,
+                n_subframes: int | None = None) -> int:
+        """Render up to ``state`` without closing the window: its events stay pending for the
+        next :meth:`window`. A process that receives states faster than it publishes frames
+        renders each state's span as it arrives (true intermediate poses), so at the control
+        instant only the last span is left. Returns the sub-frames rendered."""
+        before = self._pending_subframes
+        self._span(scene, state, keep_events, n_subframes, final_fresh=False)
+        return self._pending_subframes - before
+
+    def window(self, scene: Scene, state: VehicleState, *, keep_events: bool = False,
+               n_subframes: int | None = None) -> SensorOutput:
+        """Advance to ``state`` (a later time than the last call) and encode the window since
+        the previous :meth:`window` (or :meth:`reset`), including any :meth:`advance` spans."""
+        frame = self._span(scene, state, keep_events, n_subframes, final_fresh=True)
         bem = bem_from_counts(self.events.pop_net_counts())
         cam = self.cfg.camera
         nd, nb = network_input(frame.depth_m, bem, depth_min_m=cam.depth_min_m,
                                depth_max_m=cam.depth_max_m, size_px=self.cfg.network_size_px)
-        self._last, self._last_depth = state, frame.depth_m
-        events = np.concatenate(evs) if keep_events and evs else None
+        events = np.concatenate(self._pending_events) if keep_events and self._pending_events else None
+        n, self._pending_subframes, self._pending_events = self._pending_subframes, 0, []
         return SensorOutput(state.t_us, frame.depth_m, frame.gray, bem, nd, nb, n, events)

@@ -31,7 +31,7 @@ class SitlConfig:
     zenoh: bool = True
     zenoh_connect: tuple[str, ...] = ()
     zenoh_listen: tuple[str, ...] = ()
-    state_rate_hz: float = 100.0  # Zenoh ground-truth state rate (sim time)
+    state_rate_hz: float = 100.0  # Zenoh ground-truth state rate (sim time), plus every control boundary
     duration_s: float = math.inf  # stop after this much simulated time (tests, benchmarks)
     latency_log: Path | None = None  # CSV of stamped setpoints' arrival latency (tools/bench companion)
 

@@ -151,7 +151,8 @@ class SitlServer:
             msg = M.MAVLink_statustext_message(st.severity, st.text.encode())
             for link in self.links:
                 link.send(msg)
-        if self.bus is not None and sim.steps % self._state_every == 0:
+        # the state rate, plus every control-period boundary (the perception frame grid)
+        if self.bus is not None and (sim.steps % self._state_every == 0 or sim.steps % self._lockstep_steps == 0):
             self.bus.publish(sim.vehicle_state(self.bus.seq))
 
     def _lockstep_boundary(self, resend: bool = False) -> None:
@@ -159,9 +160,10 @@ class SitlServer:
         for link in self.links:
             link.send(telemetry.BUILDERS[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED](sim))
             link.send(telemetry.BUILDERS[M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION](sim))
-        # The boundary state always goes out (again on a resend: a perception process that joined
-        # late renders it; one that already did republishes its frame for the same instant).
-        if self.bus is not None and (resend or sim.steps % self._state_every != 0):
+        # The boundary state went out with its step (_step publishes every control boundary); a
+        # resend repeats it: a perception process that joined late renders it, one that already
+        # did republishes its frame for the same instant.
+        if self.bus is not None and resend:
             self.bus.publish(sim.vehicle_state(self.bus.seq))
 
     # ------------------------------------------------------------------ main loop

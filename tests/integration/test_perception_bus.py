@@ -74,6 +74,17 @@ def test_that_frames_carry_the_timestamp_and_pose_of_the_state_they_were_rendere
     with rec.lock:
         frames, states = list(rec.frames), dict(rec.states)
     assert all(b.seq > a.seq and b.t_us > a.t_us for a, b in zip(frames, frames[1:]))
+    # one frame per 1/30 s control window (the SITL publishes those instants; states in between
+    # at 50 Hz are rendered but not published). While perception warms up (first renders, JIT
+    # caches) the latest-only queue may skip boundary states: then a frame goes out for the
+    # first state past the boundary. In the steady state (after 3 frames) at most one is off.
+    def on_grid(t_us: int) -> bool:
+        return abs(t_us - round(t_us * 30 / 1e6) * 1e6 / 30) <= 1.0
+
+    steady = [f.t_us for f in frames[3:]]
+    assert sum(map(on_grid, steady)) >= len(steady) - 1, [f.t_us for f in frames]
+    gaps = [b - a for a, b in zip(steady, steady[1:]) if on_grid(a) and on_grid(b)]
+    assert gaps and all(abs(g * 30 / 1e6 - round(g * 30 / 1e6)) * 1e6 / 30 <= 1.0 and g > 0 for g in gaps), steady
     matched = [f for f in frames if f.t_us in states]
     # Every frame stamped with a state we also saw (the very first may predate our subscription).
     assert len(matched) >= len(frames) - 1

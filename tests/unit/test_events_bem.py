@@ -219,3 +219,33 @@ def test_that_the_sensor_head_is_deterministic_and_windows_events():
         assert a.n_subframes >= 2 and a.net_bem.shape == (3, 224, 224)
         assert np.array_equal(a.bem, bem_from_events(a.events, 72, 96))
         assert a.bem.any()
+
+
+def test_that_advancing_through_intermediate_states_gives_the_window_of_the_whole_span():
+    # Constant velocity: the Hermite sub-frame poses are exact, so rendering the span to an
+    # intermediate state first (advance) and the rest at the control instant (window) renders
+    # the same sub-frame instants as one window over the whole span: same BEM, same events.
+    scene = generate_scene("static", 2)
+    q = euler_to_quat(0, 0, 0)
+    cfg = SensorHeadConfig(camera=CameraConfig(96, 72))
+
+    def state(t_us):
+        return VehicleState(t_us=t_us, pos_ned_m=(2.0 + 10 * t_us * 1e-6, 4.0, -3.0), vel_ned_m_s=(10.0, 0, 0),
+                            q_frd_to_ned=q, rates_frd_rad_s=(0, 0, 0))
+
+    whole, split = SensorHead(cfg), SensorHead(cfg)
+    for h in (whole, split):
+        h.reset(scene, state(0))
+    a = whole.window(scene, state(40_000), keep_events=True, n_subframes=8)
+    assert split.advance(scene, state(20_000), keep_events=True, n_subframes=4) == 4
+    b = split.window(scene, state(40_000), keep_events=True, n_subframes=4)
+    assert a.n_subframes == b.n_subframes == 8
+    assert a.bem.any() and np.array_equal(a.bem, b.bem)
+    assert np.array_equal(a.events[["x", "y", "p"]], b.events[["x", "y", "p"]])
+    np.testing.assert_allclose(a.events["t"], b.events["t"], rtol=0, atol=1e-6)
+    # and advance() itself: pending sub-frames are counted into the next window
+    h = SensorHead(cfg)
+    h.reset(scene, state(0))
+    n1 = h.advance(scene, state(10_000))
+    out = h.window(scene, state(33_333))
+    assert n1 >= 1 and out.n_subframes > n1
