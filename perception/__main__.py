@@ -119,6 +119,7 @@ class _StateQueue:
         self._q: collections.deque[VehicleState] = collections.deque(maxlen=None if lockstep else 1)
         self._cv = threading.Condition()
         self.bad = 0
+        self.arrival: dict[int, float] = {}  # t_us -> wall time of arrival (the last 64 states)
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -129,6 +130,9 @@ class _StateQueue:
             return
         with self._cv:
             self._q.append(st)
+            self.arrival[st.t_us] = time.perf_counter()
+            if len(self.arrival) > 64:
+                self.arrival.pop(next(iter(self.arrival)))
             self._cv.notify()
 
     def get(self, timeout_s: float) -> VehicleState | None:
@@ -180,6 +184,7 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
     last_frame_t_us, next_frame_us = -1, math.inf
     last_payload = b""
     seq = 0
+    delays: list[float] = []
     while not stop.is_set() and not (cfg.max_windows and seq >= cfg.max_windows):
         st = queue.get(0.1)
         if st is None:
@@ -206,6 +211,13 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
         last_payload = msg.encode()
         pub.put(last_payload)
         seq += 1
+        t_in = queue.arrival.get(st.t_us)
+        if t_in is not None:
+            delays.append(time.perf_counter() - t_in)
+    if delays:
+        d = sorted(delays)
+        log.info("state arrival -> frame published: p50 %.2f ms, p99 %.2f ms over %d frames",
+                 1e3 * d[len(d) // 2], 1e3 * d[min(len(d) - 1, int(0.99 * len(d)))], len(d))
     return seq
 
 

@@ -95,16 +95,27 @@ class SensorHead:
                                size_px=self.cfg.network_size_px)
         return SensorOutput(state.t_us, frame.depth_m, frame.gray, bem, nd, nb, 0)
 
-    def plan(self, state: VehicleState) -> int:
-        """Sub-frame count for the window ending at ``state``."""
-        assert self._last is not None
-        dt_s = (state.t_us - self._last.t_us) * 1e-6
+    def _flow_px_s(self, state: VehicleState) -> float:
         flows = []
         for s in (self._last, state):
             v, w = _cam_motion(s)
             flows.append(flow_bound_px_s(self.cfg.camera, v, w, depth_m=self._last_depth,
                                          extra_speed_m_s=self.cfg.max_obstacle_speed_m_s, rays_cam=self._rays))
-        return subframe_count(self.cfg.subframes, max(flows), dt_s)
+        return max(flows)
+
+    def plan(self, state: VehicleState) -> int:
+        """Sub-frame count for the window ending at ``state``."""
+        assert self._last is not None
+        return subframe_count(self.cfg.subframes, self._flow_px_s(state), (state.t_us - self._last.t_us) * 1e-6)
+
+    def due(self, state: VehicleState) -> bool:
+        """Whether some pixel may have moved ``max_px_per_subframe`` since the last rendered
+        state (adaptive mode; always in fixed mode): :meth:`advance` renders only then."""
+        assert self._last is not None
+        sub = self.cfg.subframes
+        if sub.mode == "fixed":
+            return True
+        return self._flow_px_s(state) * (state.t_us - self._last.t_us) * 1e-6 >= sub.max_px_per_subframe
 
     def _span(self, scene: Scene, state: VehicleState, keep_events: bool, n_subframes: int | None,
               final_fresh: bool):
@@ -143,7 +154,11 @@ class SensorHead:
         """Render up to ``state`` without closing the window: its events stay pending for the
         next :meth:`window`. A process that receives states faster than it publishes frames
         renders each state's span as it arrives (true intermediate poses), so at the control
-        instant only the last span is left. Returns the sub-frames rendered."""
+        instant only the last span is left. A state the image has not yet moved a sub-frame's
+        spacing from the last rendered one is skipped (:meth:`due`): the next span starts from
+        the earlier state. Returns the sub-frames rendered (0: skipped)."""
+        if n_subframes is None and not self.due(state):
+            return 0
         before = self._pending_subframes
         self._span(scene, state, keep_events, n_subframes, final_fresh=False)
         return self._pending_subframes - before

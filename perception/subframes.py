@@ -36,13 +36,16 @@ class SubframeConfig:
     max_px_per_subframe: float = 3.0  # BEM IoU vs 1-px spacing: see perception.sensor_head
     fixed_count: int = 8
     min_count: int = 1
-    max_count: int = 48
+    max_count: int = 48  # per cap_window_s of simulated time: a span of dt gets ceil(max_count·dt/cap_window_s)
+    cap_window_s: float = 1.0 / 30.0  # the control window (a span shorter than it gets a proportional cap)
 
     def __post_init__(self) -> None:
         if self.mode not in ("adaptive", "fixed"):
             raise ValueError(f"subframe mode must be 'adaptive' or 'fixed', got {self.mode!r}")
         if not self.max_px_per_subframe > 0:
             raise ValueError("max_px_per_subframe must be > 0")
+        if not self.cap_window_s > 0:
+            raise ValueError(f"cap_window_s must be > 0, got {self.cap_window_s}")
         if not 1 <= self.min_count <= self.max_count or self.fixed_count < 1:
             raise ValueError("need 1 <= min_count <= max_count and fixed_count >= 1")
 
@@ -83,11 +86,15 @@ def _max_translational_flow(xs, ys, z, z_min, vx, vy, vz, extra):
 
 
 def subframe_count(cfg: SubframeConfig, flow_px_s: float, window_s: float) -> int:
-    """Frames to render in a window (the last one at the window's end)."""
+    """Frames to render in a span of ``window_s`` (the last one at its end): enough that no
+    pixel moves more than ``max_px_per_subframe``, at least ``min_count``, at most ``max_count``
+    per ``cap_window_s`` (so a process that renders every state's span does no more work per
+    simulated second than one that renders whole control windows)."""
     if cfg.mode == "fixed":
         return cfg.fixed_count
     n = math.ceil(flow_px_s * window_s / cfg.max_px_per_subframe)
-    return int(min(max(n, cfg.min_count), cfg.max_count))
+    cap = max(math.ceil(cfg.max_count * window_s / cfg.cap_window_s - 1e-9), cfg.min_count)
+    return int(min(max(n, cfg.min_count), cap))
 
 
 def slerp(q0: Sequence[float], q1: Sequence[float], tau: float) -> tuple[float, float, float, float]:

@@ -184,7 +184,11 @@ def test_that_subframes_bound_the_pixel_motion():
     n = subframe_count(cfg, flow, 1 / 30)
     assert n * 2.0 >= flow / 30 and (n - 1) * 2.0 < flow / 30
     assert subframe_count(SubframeConfig(mode="fixed", fixed_count=5), flow, 1 / 30) == 5
-    assert subframe_count(SubframeConfig(max_count=4), 1e6, 1.0) == 4
+    # the cap is per control window (1/30 s) of span: 4 per window, 120 over 1 s, 2 over 1/60 s
+    assert subframe_count(SubframeConfig(max_count=4), 1e6, 1 / 30) == 4
+    assert subframe_count(SubframeConfig(max_count=4), 1e6, 1.0) == 120
+    assert subframe_count(SubframeConfig(max_count=4), 1e6, 1 / 60) == 2
+    assert subframe_count(SubframeConfig(max_count=4), 1e6, 1e-4) == 1  # min_count
     # Forward flight at 10 m/s towards a wall at 5 m: corner flow = f·ρ·v/Z.
     rho = math.hypot(cam.cx_px, cam.cy_px) / cam.fx_px
     flow = flow_bound_px_s(cam, (0, 0, 10.0), (0, 0, 0), depth_m=np.full((240, 320), 5.0))
@@ -249,3 +253,20 @@ def test_that_advancing_through_intermediate_states_gives_the_window_of_the_whol
     n1 = h.advance(scene, state(10_000))
     out = h.window(scene, state(33_333))
     assert n1 >= 1 and out.n_subframes > n1
+
+
+def test_that_a_state_too_close_to_the_last_rendered_one_is_skipped_by_advance():
+    scene = generate_scene("static", 2)
+    head = SensorHead(SensorHeadConfig(camera=CameraConfig(96, 72)))
+    q = euler_to_quat(0, 0, 0)
+
+    def state(t_us, v):
+        return VehicleState(t_us=t_us, pos_ned_m=(2.0 + v * t_us * 1e-6, 4.0, -3.0), vel_ned_m_s=(v, 0, 0),
+                            q_frd_to_ned=q, rates_frd_rad_s=(0, 0, 0))
+
+    head.reset(scene, state(0, 0.01))
+    assert not head.due(state(1_000, 0.01)) and head.advance(scene, state(1_000, 0.01)) == 0  # 10 µm of motion
+    out = head.window(scene, state(33_333, 0.01))  # the window still ends at the control instant
+    assert out.n_subframes == 1 and out.t_us == 33_333
+    head.reset(scene, state(0, 15.0))
+    assert head.due(state(10_000, 15.0)) and head.advance(scene, state(10_000, 15.0)) >= 1
