@@ -138,7 +138,8 @@ def event_step(lnew, lprev, ref, c_pos, c_neg, t0, t1, refractory_us, last_event
     Returns the emitted events (:data:`perception.events.EVENT_DTYPE`, row-major pixels of
     ``width``) sorted by t (stable: ties in pixel order, then crossing order)."""
     npx = len(lnew)
-    counts = np.zeros(npx, np.int64)
+    fired_idx, fired_n = np.empty(npx, np.int64), np.empty(npx, np.int64)
+    nf = 0
     total = 0
     for i in range(npx):
         d = lnew[i] - ref[i]
@@ -147,19 +148,30 @@ def event_step(lnew, lprev, ref, c_pos, c_neg, t0, t1, refractory_us, last_event
         up = d > 0
         n = _exact_count(d, ref[i], lnew[i], c_pos[i] if up else c_neg[i], up)
         if n > 0:
-            counts[i] = n
+            fired_idx[nf], fired_n[nf] = i, n if up else -n
+            nf += 1
             total += n
+    return _emit(fired_idx, fired_n, lnew[fired_idx[:nf]], lprev[fired_idx[:nf]], nf, total, ref, c_pos, c_neg,
+                 t0, t1, refractory_us, last_event_us, net_counts, width)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _emit(fired_idx, fired_n, fired_ln, fired_l0, nf, total, ref, c_pos, c_neg, t0, t1, refractory_us,
+          last_event_us, net_counts, width):
+    """Events of the ``nf`` fired pixels (index, signed level count, log intensity now and at
+    t0; ``total`` = Σ|count|): each crossing timed by linear interpolation in the log domain,
+    the refractory period applied per pixel in time order, the reference moved to the last
+    crossing level. Returns them sorted by t (:func:`sort_events`)."""
     ev = np.empty(total, EVENT_DTYPE)
     m = 0
     dt = t1 - t0
-    for i in range(npx):
-        n = counts[i]
-        if n == 0:
-            continue
-        r, l1, l0 = ref[i], lnew[i], lprev[i]
+    for j in range(nf):
+        i, sn, l1, l0 = fired_idx[j], fired_n[j], fired_ln[j], fired_l0[j]
+        up = sn > 0
+        n = sn if up else -sn
         y = i // width
         x = i - y * width
-        up = l1 > r
+        r = ref[i]
         c = c_pos[i] if up else c_neg[i]
         p = 1.0 if up else -1.0
         for k in range(1, n + 1):
@@ -244,7 +256,7 @@ def event_step_gray(gray, prev_gray, prev_log, use_prev_log, ref, c_pos, c_neg, 
         up = d > 0
         n = _exact_count(d, r, ln, c_pos[i] if up else c_neg[i], up)
         if n > 0:
-            fired_idx[nf], fired_n[nf], fired_ln[nf] = i, n, ln
+            fired_idx[nf], fired_n[nf], fired_ln[nf] = i, n if up else -n, ln
             if use_prev_log:
                 fired_l0[nf] = prev_log[i]
             elif cached:
@@ -253,37 +265,13 @@ def event_step_gray(gray, prev_gray, prev_log, use_prev_log, ref, c_pos, c_neg, 
                 fired_l0[nf] = math.log(eps + float(prev_gray[i]) * inv255)
             nf += 1
             total += n
-    ev = np.empty(total, EVENT_DTYPE)
-    m = 0
-    dt = t1 - t0
-    for j in range(nf):
-        i, n, l1, l0 = fired_idx[j], fired_n[j], fired_ln[j], fired_l0[j]
-        y = i // width
-        x = i - y * width
-        r = ref[i]
-        up = l1 > r
-        c = c_pos[i] if up else c_neg[i]
-        p = 1.0 if up else -1.0
-        for k in range(1, n + 1):
-            level = r + (k * p) * c
-            if l1 == l0:
-                frac = 1.0
-            else:
-                frac = min(max((level - l0) / (l1 - l0), 0.0), 1.0)
-            t = t0 + frac * dt
-            if refractory_us == 0.0 or t - last_event_us[i] >= refractory_us:
-                if refractory_us != 0.0:
-                    last_event_us[i] = t
-                ev[m]["x"] = x
-                ev[m]["y"] = y
-                ev[m]["t"] = t
-                ev[m]["p"] = 1 if up else -1
-                net_counts[i] += 1 if up else -1
-                m += 1
-        ref[i] = r + (n * p) * c
-        f = exp_cp[i] if up else exp_cn[i]
-        e = e_ref[i] * (f if n == 1 else f ** n)
+    ev = _emit(fired_idx, fired_n, fired_ln, fired_l0, nf, total, ref, c_pos, c_neg, t0, t1, refractory_us,
+               last_event_us, net_counts, width)
+    for j in range(nf):  # the thresholds follow the moved references
+        i, sn = fired_idx[j], fired_n[j]
+        f = exp_cp[i] if sn > 0 else exp_cn[i]
+        e = e_ref[i] * (f if sn == 1 or sn == -1 else f ** abs(sn))
         e_ref[i] = e
         thr_hi[i] = 255.0 * (e * exp_cp[i] - eps) * (1.0 - _MARGIN)
         thr_lo[i] = 255.0 * (e * exp_cn[i] - eps) * (1.0 + _MARGIN)
-    return sort_events(ev[:m], t0, dt), nf
+    return ev, nf
