@@ -4,6 +4,8 @@
 1. Real time: SITL + perception + companion fly a course; the SITL logs, for every stamped
    setpoint, its arrival on the continuous simulated clock; latency = first arrival for a stamp
    - the frame's capture time (the stamp). Includes rendering, Zenoh, inference and MAVLink.
+   The flight ends by the course rules (collision, out of bounds, the goal; tools/stack.py
+   FlightWatch) or after ``--seconds``; only the frames until then count.
 2. The companion's CPU per decision (it prints it) and its peak resident memory (VmHWM).
 3. Lockstep: the whole stack's real-time factor (simulated seconds of navigation per wall second).
 Peer for reference (their report, not run here): gym-pybullet-drones 10.8x with 64x48 vision,
@@ -27,7 +29,9 @@ _bootstrap.ensure_venv()
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-from stack import Stack  # noqa: E402
+from stack import FlightWatch, Stack  # noqa: E402
+
+from sitl.world import scene_from_spec  # noqa: E402
 
 ROOT = _bootstrap.ROOT
 
@@ -51,21 +55,32 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path) -
     stack.start_perception(OnnxPolicyRuntime(model).image_size_px)
     stack.start_companion(model, speed)
     procs = stack.procs
+    watch = FlightWatch(stack, scene_from_spec(scene).course)
     rss = float("nan")
     t_end = time.monotonic() + seconds
-    while time.monotonic() < t_end:  # sample while it runs (the companion exits at the goal)
-        time.sleep(0.5)
+    ended, t_end_us = None, None
+    while time.monotonic() < t_end:  # sample while it flies: the flight ends by the course rules
+        time.sleep(0.1)
         if procs["companion"].poll() is None:
             rss = max(_vm_hwm_mb(procs["companion"].pid), rss) if rss == rss else _vm_hwm_mb(procs["companion"].pid)
+        ended = watch.outcome()
+        if ended:
+            t_end_us = watch.latest().t_us
+            break
+    watch.close()
     stack.stop(grace_s=30.0)
     lat = pd.read_csv(lat_csv)
     # one sample per frame: its first setpoint (the companion re-sends the last command to keep
     # >= 20 Hz when no new frame came, and those repeats are not new decisions)
-    flying = lat[lat.stamp_ms > 0].groupby("stamp_ms").latency_ms.min().to_numpy()
+    lat = lat[lat.stamp_ms > 0]
+    if t_end_us is not None:  # frames of the flight only (after a collision the course is over)
+        lat = lat[lat.stamp_ms <= t_end_us / 1000.0]
+    flying = lat.groupby("stamp_ms").latency_ms.min().to_numpy()
     m = re.search(r"(\d+) decisions, ([\d.]+) ms CPU each", (tmp / "companion.log").read_text())
     return {"latency_p50_ms": float(np.percentile(flying, 50)), "latency_p99_ms": float(np.percentile(flying, 99)),
             "n_setpoints": int(len(flying)), "companion_rss_mb": rss,
-            "decision_cpu_ms": float(m.group(2)) if m else float("nan"), "decisions": int(m.group(1)) if m else 0}
+            "decision_cpu_ms": float(m.group(2)) if m else float("nan"), "decisions": int(m.group(1)) if m else 0,
+            "outcome": ended[0] if ended else f"still flying after {seconds:g} s"}
 
 
 def lockstep(model: Path, scene: str, speed: float, tmp: Path) -> float:
@@ -93,6 +108,8 @@ def main() -> int:
         rt = realtime(a.model, a.scene, a.speed_mps, a.seconds, tmp)
         rtf = lockstep(a.model, a.scene, a.speed_mps, tmp)
     print(f"{'measure':48s} {'value':>12s}   target")
+    print(f"real-time flight: {a.scene} at {a.speed_mps:g} m/s, outcome {rt['outcome']}; "
+          f"{rt['n_setpoints']} frames until then")
     print(f"{'frame capture -> setpoint at SITL, p50':48s} {rt['latency_p50_ms']:10.2f} ms")
     print(f"{'frame capture -> setpoint at SITL, p99':48s} {rt['latency_p99_ms']:10.2f} ms   <= 10 ms")
     print(f"{'companion CPU per decision':48s} {rt['decision_cpu_ms']:10.2f} ms   ({rt['decisions']} decisions)")

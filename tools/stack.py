@@ -1,6 +1,7 @@
 """The deployed stack as child processes: SITL, perception and companion, started in order and
-stopped together. Used by ``tools/fly``, ``tools/bench companion`` and the full-stack tests, so
-all three launch exactly the same command lines.
+stopped together, and :class:`FlightWatch`, which judges the flight from the SITL's ground truth.
+Used by ``tools/fly``, ``tools/bench companion`` and the full-stack tests, so all of them launch
+exactly the same command lines and end a flight by the same rules.
 
 Instance ``n`` shifts every port like PX4 SITL: MAVLink API link 14540 + n (the companion's
 ``udpin``), GCS link 14550 (QGC, MAVProxy, MAVSDK), Zenoh router ``tcp/127.0.0.1:17450 + n``
@@ -14,13 +15,14 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import IO
 
 ROOT = Path(__file__).resolve().parent.parent
 
-__all__ = ["Stack"]
+__all__ = ["Stack", "FlightWatch"]
 
 
 class Stack:
@@ -93,3 +95,50 @@ class Stack:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+class FlightWatch:
+    """Ground truth of a flight from the SITL's Zenoh state, judged by the course rules (the
+    in-process runner's): collision, leaving the course box while flying, or x >= goal."""
+
+    def __init__(self, stack: Stack, course, goal_x_m: float = 60.0) -> None:
+        import zenoh
+
+        from sitl.bus import zenoh_config
+        from sitl.msgs import VehicleState, state_key
+
+        self.course, self.goal_x_m = course, goal_x_m
+        self.states: list = []
+        self._lock = threading.Lock()
+        self._decode = VehicleState.decode
+        self._session = zenoh.open(zenoh_config(connect=(stack.endpoint,)))
+        self._sub = self._session.declare_subscriber(state_key(stack.vehicle), self._on_state)
+
+    def _on_state(self, sample) -> None:
+        st = self._decode(sample.payload.to_bytes())
+        with self._lock:
+            self.states.append(st)
+
+    def latest(self):
+        with self._lock:
+            return self.states[-1] if self.states else None
+
+    def outcome(self) -> tuple[str, str] | None:
+        """(outcome, detail) once the flight has ended, else None."""
+        st = self.latest()
+        if st is None:
+            return None
+        c = self.course
+        x, y, alt = st.pos_ned_m[0], st.pos_ned_m[1], -st.pos_ned_m[2]
+        if st.collided:
+            return "collision", f"at x = {x:.1f} m"
+        if not st.landed and not (c.x_min_m <= x <= c.x_max_m and c.y_min_m <= y <= c.y_max_m
+                                  and c.alt_min_m <= alt <= c.alt_max_m):
+            return "out_of_bounds", f"at ({x:.1f}, {y:.1f}, {alt:.1f})"
+        if x >= self.goal_x_m:
+            return "success", f"x = {self.goal_x_m:g} m at t = {st.t_us / 1e6:.1f} s"
+        return None
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._session.close()
