@@ -39,10 +39,20 @@ class GroundStation:
                 return m
         raise TimeoutError(f"no {msg_type} within {timeout_s} s")
 
-    def command(self, cmd: int, *params: float, timeout_s: float = 3.0, target_system: int | None = None):
+    def command(self, cmd: int, *params: float, timeout_s: float = 3.0, target_system: int | None = None,
+                attempts: int = 3):
+        """COMMAND_LONG with retries, as QGC and MAVSDK do (the confirmation field counts the
+        attempt): on a loaded machine a burst of telemetry can overflow this socket's buffer
+        and take the ACK with it."""
         p = list(params) + [0.0] * (7 - len(params))
-        self.conn.mav.command_long_send(target_system or self.target, 1, cmd, 0, *p)
-        return self.recv("COMMAND_ACK", timeout_s, cond=lambda m: m.command == cmd)
+        for confirmation in range(attempts):
+            self.conn.mav.command_long_send(target_system or self.target, 1, cmd, confirmation, *p)
+            try:
+                return self.recv("COMMAND_ACK", timeout_s, cond=lambda m: m.command == cmd)
+            except TimeoutError:
+                if confirmation == attempts - 1:
+                    raise
+        raise AssertionError("unreachable")
 
     def set_mode(self, main: int, sub: int = 0):
         return self.command(M.MAV_CMD_DO_SET_MODE, 1 | 128, main, sub)

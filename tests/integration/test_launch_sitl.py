@@ -84,8 +84,13 @@ def test_that_ground_truth_state_arrives_on_zenoh_at_the_configured_rate(sitl_fa
                 time.sleep(0.05)
             sub.undeclare()
     assert len(states) >= 60
-    dt = {b.t_us - a.t_us for a, b in zip(states, states[1:])}
-    assert dt == {20_000}  # 50 Hz on the simulated clock, exactly (no drop on loopback)
+    # 50 Hz on the simulated clock, plus every 1/30 s control boundary (the perception frame
+    # grid; the clock is steps * 1e6 // 300): exactly those instants, none dropped on loopback
+    ts = [st.t_us for st in states]
+    boundary = {int(k * 10 * 1e6 // 300) for k in range(ts[0] // 33_333, ts[-1] // 33_333 + 2)}
+    want = sorted({t for t in range(ts[0] - ts[0] % 20_000, ts[-1] + 1, 20_000)} | boundary)
+    want = [t for t in want if ts[0] <= t <= ts[-1]]
+    assert ts == want
     assert all(b.seq == a.seq + 1 for a, b in zip(states, states[1:]))
     last = states[-1]
     assert not last.armed and last.landed
