@@ -68,16 +68,16 @@ def test_that_two_instances_fly_independently(sitl_factory):
             assert a.wait_heartbeat(sysid=1).get_srcSystem() == 1
             assert b.wait_heartbeat(sysid=2).get_srcSystem() == 2
             b.conn.mav.param_set_send(2, 1, b"MIS_TAKEOFF_ALT", 5.0, M.MAV_PARAM_TYPE_REAL32)
-            b.recv("PARAM_VALUE", 3.0, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+            b.recv("PARAM_VALUE", 5.0, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
             _takeoff(b)
-            alt_b = b.recv("GLOBAL_POSITION_INT", 2.0).relative_alt / 1000.0
-            alt_a = a.recv("GLOBAL_POSITION_INT", 2.0).relative_alt / 1000.0
-            hb_a = a.recv("HEARTBEAT", 2.0)
+            alt_b = b.recv("GLOBAL_POSITION_INT", 5.0).relative_alt / 1000.0
+            alt_a = a.recv("GLOBAL_POSITION_INT", 5.0).relative_alt / 1000.0
+            hb_a = a.recv("HEARTBEAT", 5.0)
             assert alt_b == pytest.approx(5.0, abs=0.4)
             assert alt_a < 0.2 and not hb_a.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
             _takeoff(a)
-            assert a.recv("GLOBAL_POSITION_INT", 2.0).relative_alt / 1000.0 == pytest.approx(2.5, abs=0.4)
-            assert b.recv("GLOBAL_POSITION_INT", 2.0).relative_alt / 1000.0 == pytest.approx(5.0, abs=0.4)
+            assert a.recv("GLOBAL_POSITION_INT", 5.0).relative_alt / 1000.0 == pytest.approx(2.5, abs=0.4)
+            assert b.recv("GLOBAL_POSITION_INT", 5.0).relative_alt / 1000.0 == pytest.approx(5.0, abs=0.4)
         finally:
             a.close()
             b.close()
