@@ -169,7 +169,10 @@ class Companion:
             while not self._stop and self.phase != Phase.DONE:
                 now = time.monotonic()
                 self.link.heartbeat(now)
-                self.link.poll(timeout_s=min(0.005, period))
+                # sleep on the frame queue, not the MAVLink socket: a new frame wakes the loop at
+                # once (telemetry waits at most 5 ms; it streams at 30-50 Hz anyway)
+                self.frames.wait(min(0.005, period))
+                self.link.poll(timeout_s=0.0)
                 frame = self.frames.latest()
                 new_frame = frame is not None and frame.seq != self._last_frame_seq
                 self._advance(time.monotonic())

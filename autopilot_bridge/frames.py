@@ -37,6 +37,7 @@ def to_network(msg: PerceptionFrame) -> Frame:
 class LatestFrame:
     def __init__(self, vehicle: str, connect: tuple[str, ...] = (), listen: tuple[str, ...] = ()) -> None:
         self._lock = threading.Lock()
+        self._arrived = threading.Event()  # set by each accepted frame, cleared by wait()
         self._frame: Frame | None = None
         self.received = 0
         self.bad = 0
@@ -53,7 +54,14 @@ class LatestFrame:
         with self._lock:
             if self._frame is None or frame.t_us >= self._frame.t_us:
                 self._frame = frame
+                self._arrived.set()
             self.received += 1
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until a new frame arrives or ``timeout_s`` passes; True if one did."""
+        got = self._arrived.wait(timeout_s)
+        self._arrived.clear()
+        return got
 
     def latest(self) -> Frame | None:
         with self._lock:

@@ -66,7 +66,11 @@ class AutopilotLink:
         n = 0
         deadline = time.monotonic() + timeout_s
         while True:
-            m = self.conn.recv_match(blocking=timeout_s > 0 and n == 0, timeout=max(0.0, deadline - time.monotonic()))
+            wait = deadline - time.monotonic() if n == 0 else 0.0
+            # pymavlink's recv_match returns before reading anything once its timeout has run
+            # out (timeout=0 reads nothing), so a non-blocking read passes no timeout at all
+            m = (self.conn.recv_match(blocking=True, timeout=wait) if wait > 0
+                 else self.conn.recv_match(blocking=False))
             if m is None:
                 return n
             n += 1

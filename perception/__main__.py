@@ -11,7 +11,7 @@ Rules, one per line:
 - Frames are published on the control grid: one per ``1 / frame_rate_hz`` of simulated time
   (default 30 Hz, the SITL's control rate; the SITL always publishes the states at those
   instants). Each frame's BEM covers the whole control window since the previous frame, as
-  in training (policy.frames). States in between (the SITL's ``--state-rate``, default 100 Hz)
+  in training (policy.frames). States in between (the SITL's ``--state-rate``, default 300 Hz)
   are rendered as they arrive (:meth:`SensorHead.advance`: true intermediate poses, events
   pending), so at a control instant only the span since the last state is left to render.
 - Free running: latest-only. The subscriber keeps only the newest state; a dropped state only

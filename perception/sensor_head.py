@@ -80,6 +80,9 @@ class SensorHead:
         self._last: VehicleState | None = None
         self._last_depth: np.ndarray | None = None
         self._pending_subframes = 0  # rendered since the last window (advance spans included)
+        self._depth_version = 0  # bumped by every render into _last_depth (the scratch is reused)
+        self._flow_version = -1  # the depth version _flow_cache was computed on
+        self._flow_cache: dict[int, float] = {}
         self._pending_events: list[np.ndarray] = []
 
     def reset(self, scene: Scene, state: VehicleState) -> SensorOutput:
@@ -88,6 +91,7 @@ class SensorHead:
         frame = self.renderer.render(scene, state.pos_ned_m, state.q_frd_to_ned, state.t_us * 1e-6)
         self.events.reset(frame.gray, float(state.t_us))
         self._last, self._last_depth = state, frame.depth_m
+        self._depth_version += 1
         self._pending_subframes, self._pending_events = 0, []
         bem = np.zeros(frame.depth_m.shape, np.uint8)
         cam = self.cfg.camera
@@ -96,11 +100,20 @@ class SensorHead:
         return SensorOutput(state.t_us, frame.depth_m, frame.gray, bem, nd, nb, 0)
 
     def _flow_px_s(self, state: VehicleState) -> float:
+        """Flow bound over the span from the last rendered state to ``state``: the larger of
+        the two end states' bounds on the last rendered depth (cached per state and depth: a
+        skipped state leaves both unchanged)."""
+        if self._flow_version != self._depth_version:
+            self._flow_version, self._flow_cache = self._depth_version, {}
         flows = []
         for s in (self._last, state):
-            v, w = _cam_motion(s)
-            flows.append(flow_bound_px_s(self.cfg.camera, v, w, depth_m=self._last_depth,
-                                         extra_speed_m_s=self.cfg.max_obstacle_speed_m_s, rays_cam=self._rays))
+            f = self._flow_cache.get(s.t_us)
+            if f is None:
+                v, w = _cam_motion(s)
+                f = self._flow_cache[s.t_us] = flow_bound_px_s(
+                    self.cfg.camera, v, w, depth_m=self._last_depth, extra_speed_m_s=self.cfg.max_obstacle_speed_m_s,
+                    rays_cam=self._rays)
+            flows.append(f)
         return max(flows)
 
     def plan(self, state: VehicleState) -> int:
@@ -146,6 +159,7 @@ class SensorHead:
                 self._pending_events.append(ev)
         assert frame is not None
         self._last, self._last_depth = state, frame.depth_m
+        self._depth_version += 1
         self._pending_subframes += n
         return frame
 

@@ -82,7 +82,7 @@ def parse_args(argv: list[str] | None = None) -> SitlConfig:
     ap.add_argument("--no-zenoh", action="store_true", help="do not open a Zenoh session")
     ap.add_argument("--zenoh-listen", action="append", default=[], help="Zenoh listen endpoint, e.g. tcp/127.0.0.1:7447")
     ap.add_argument("--zenoh-connect", action="append", default=[], help="Zenoh connect endpoint")
-    ap.add_argument("--state-rate", type=_positive, default=100.0, help="Zenoh state publication rate, Hz (sim time)")
+    ap.add_argument("--state-rate", type=_positive, default=300.0, help="Zenoh state publication rate, Hz (sim time; default every physics step)")
     ap.add_argument("--bind", default="127.0.0.1", help="local address the MAVLink links bind (0.0.0.0 for a LAN)")
     ap.add_argument("--param", type=_param, action="append", default=[], help="PX4 parameter override NAME=VALUE")
     ap.add_argument("--duration", type=_positive, default=math.inf, help="stop after this many simulated seconds")
