@@ -33,8 +33,8 @@ class SitlConfig:
     zenoh_listen: tuple[str, ...] = ()
     # Zenoh ground-truth state rate (sim time), plus every control boundary. Every physics step by
     # default: perception renders each state's span as it arrives, so the shorter the spans, the
-    # less is left to render at a control instant (tools/bench companion: p50 latency in
-    # flight about 9 ms at 300 Hz, 11-15 ms at 100 Hz)
+    # less is left to render at a control instant (lower frame-to-setpoint latency in
+    # tools/bench companion)
     state_rate_hz: float = 300.0
     duration_s: float = math.inf  # stop after this much simulated time (tests, benchmarks)
     latency_log: Path | None = None  # CSV of stamped setpoints' arrival latency (tools/bench companion)
