@@ -17,8 +17,10 @@ Rules, one per line:
 - Free running: latest-only. The subscriber keeps only the newest state; a dropped state only
   makes the next span longer (the sub-frame count adapts to the span); a frame is published
   for the first state at or past each control instant.
-- Lockstep (``lockstep=True``): every state is rendered, in arrival order (a FIFO), because the
-  SITL waits for the companion's answer to each control period's frame.
+- Lockstep (``lockstep=True``): every state is taken in arrival order (a FIFO), because the
+  SITL waits for the companion's answer to each control period's frame; the states in between
+  control instants are not rendered (no latency to hide), so each window is rendered from one
+  control instant to the next, exactly as the in-process runner does (policy.frames).
 - The first state after a start, or a state older than the last one (the SITL restarted), resets
   the head and publishes a frame with an all-zero BEM (``n_subframes`` = 0); a repeated ``t_us``
   (the lockstep SITL repeats its boundary state while it waits) republishes the frame already
@@ -197,6 +199,10 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
             out = head.reset(scene, st)  # first state, or the SITL's clock restarted
         elif st.t_us + 1 >= next_frame_us:  # 1 µs: the SITL's integer clock floors the grid
             out = head.window(scene, st)
+        elif cfg.lockstep:
+            # no latency to hide: a window spans control instant to control instant, rendered
+            # as the in-process runner renders it (policy.frames)
+            continue
         else:
             head.advance(scene, st)
             last = st
