@@ -186,7 +186,7 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
     last_frame_t_us, next_frame_us = -1, math.inf
     last_payload = b""
     seq = 0
-    delays: list[float] = []
+    delays: collections.deque[float] = collections.deque(maxlen=10_000)  # the last ~5 min at 30 Hz
     while not stop.is_set() and not (cfg.max_windows and seq >= cfg.max_windows):
         st = queue.get(0.1)
         if st is None:

@@ -56,6 +56,13 @@ def _exact_count(d, r, ln, c, up):
     return n
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _band(e, exp_cp, exp_cn, eps):
+    """(I−, I+): the intensity-domain crossing thresholds of a pixel whose reference is
+    ``log(e)``, widened by the margin (scalars only, so inlining costs nothing)."""
+    return 255.0 * (e * exp_cn - eps) * (1.0 + _MARGIN), 255.0 * (e * exp_cp - eps) * (1.0 - _MARGIN)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def thresholds(ref, c_pos, c_neg, eps, thr_lo, thr_hi, exp_cp, exp_cn, e_ref):
     """Intensity-domain crossing thresholds of every pixel (DN), widened by the margin, the
@@ -66,8 +73,7 @@ def thresholds(ref, c_pos, c_neg, eps, thr_lo, thr_hi, exp_cp, exp_cn, e_ref):
         exp_cp[i] = math.exp(c_pos[i])
         exp_cn[i] = math.exp(-c_neg[i])
         e = e_ref[i] = math.exp(ref[i])
-        thr_hi[i] = 255.0 * (e * exp_cp[i] - eps) * (1.0 - _MARGIN)
-        thr_lo[i] = 255.0 * (e * exp_cn[i] - eps) * (1.0 + _MARGIN)
+        thr_lo[i], thr_hi[i] = _band(e, exp_cp[i], exp_cn[i], eps)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -124,10 +130,8 @@ def count_step(gray, ref, c_pos, c_neg, eps, thr_lo, thr_hi, exp_cp, exp_cn, e_r
         pol = 1.0 if up else -1.0
         ref[i] = r + (n * pol) * c
         net_counts[i] += int(n) if up else -int(n)
-        e = e * (f if n == 1 else f ** n)
-        e_ref[i] = e
-        thr_hi[i] = 255.0 * (e * exp_cp[i] - eps) * lo_m
-        thr_lo[i] = 255.0 * (e * exp_cn[i] - eps) * hi_m
+        e = e_ref[i] = e * (f if n == 1 else f ** n)
+        thr_lo[i], thr_hi[i] = _band(e, exp_cp[i], exp_cn[i], eps)
         fired += 1
     return fired
 
@@ -270,8 +274,6 @@ def event_step_gray(gray, prev_gray, prev_log, use_prev_log, ref, c_pos, c_neg, 
     for j in range(nf):  # the thresholds follow the moved references
         i, sn = fired_idx[j], fired_n[j]
         f = exp_cp[i] if sn > 0 else exp_cn[i]
-        e = e_ref[i] * (f if sn == 1 or sn == -1 else f ** abs(sn))
-        e_ref[i] = e
-        thr_hi[i] = 255.0 * (e * exp_cp[i] - eps) * (1.0 - _MARGIN)
-        thr_lo[i] = 255.0 * (e * exp_cn[i] - eps) * (1.0 + _MARGIN)
+        e = e_ref[i] = e_ref[i] * (f if sn == 1 or sn == -1 else f ** abs(sn))
+        thr_lo[i], thr_hi[i] = _band(e, exp_cp[i], exp_cn[i], eps)
     return ev, nf

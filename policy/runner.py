@@ -150,8 +150,7 @@ def fly(policy: Policy, scene: Any, cfg: FlightConfig, frame_source: Any = None)
         if sim.commander.collided:
             outcome = Outcome.COLLISION
             break
-        if course is not None and not (course.x_min_m <= p[0] <= course.x_max_m and course.y_min_m <= p[1] <= course.y_max_m
-                                       and course.alt_min_m <= -p[2] <= course.alt_max_m):
+        if course is not None and not course.contains(p):
             outcome = Outcome.OUT_OF_BOUNDS
             break
         if p[0] >= cfg.goal_x_m:

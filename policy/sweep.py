@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterable
 
 from tqdm import tqdm
 
-__all__ = ["FlightSpec", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval"]
+__all__ = ["FlightSpec", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells"]
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,19 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     mid = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
     return max(0.0, mid - half), min(1.0, mid + half)
+
+
+def success_cells(specs: Iterable[FlightSpec], results: Iterable[dict[str, Any]],
+                  label: Callable[[FlightSpec], str] = lambda s: s.policy
+                  ) -> dict[tuple[str, str, float], tuple[int, int, float, float]]:
+    """(label, scene kind, speed) -> (successes, flights, Wilson low, high), from specs and
+    their results in the same order (``run_sweep(...).results``)."""
+    counts: dict[tuple[str, str, float], list[int]] = {}
+    for spec, r in zip(specs, results):
+        c = counts.setdefault((label(spec), spec.scene.split(":")[0], spec.speed_m_s), [0, 0])
+        c[0] += r.get("outcome") == "success"
+        c[1] += 1
+    return {k: (ok, n, *wilson_interval(ok, n)) for k, (ok, n) in counts.items()}
 
 
 def load_results(path: Path) -> list[dict[str, Any]]:

@@ -60,7 +60,7 @@ class SitlServer:
             )
         rate = int(cfg.sim.vehicle.physics_rate_hz)
         self._state_every = max(1, round(rate / cfg.state_rate_hz))
-        self._lockstep_steps = round(rate / cfg.lockstep_rate_hz)
+        self._control_steps = round(rate / cfg.lockstep_rate_hz)  # physics steps per control period
         self._stop = False
         self._latency: list[tuple[int, float]] | None = [] if cfg.latency_log is not None else None
         self._wall0, self._sim0_us = time.monotonic(), 0
@@ -152,7 +152,7 @@ class SitlServer:
             for link in self.links:
                 link.send(msg)
         # the state rate, plus every control-period boundary (the perception frame grid)
-        if self.bus is not None and (sim.steps % self._state_every == 0 or sim.steps % self._lockstep_steps == 0):
+        if self.bus is not None and (sim.steps % self._state_every == 0 or sim.steps % self._control_steps == 0):
             self.bus.publish(sim.vehicle_state(self.bus.seq))
 
     def _lockstep_boundary(self, resend: bool = False) -> None:
@@ -189,7 +189,7 @@ class SitlServer:
             hb_next = self._hb_next
             if cfg.lockstep:
                 if self._answered_ms >= sim.t_us // 1000:
-                    for _ in range(self._lockstep_steps):
+                    for _ in range(self._control_steps):
                         self._step()
                     self._lockstep_boundary()
                     self._poll(0.0)

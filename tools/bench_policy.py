@@ -136,19 +136,14 @@ def train_throughput(preset: str, device: str, steps: int) -> float | None:
 
 
 def closed_loop(model: Path, flights: int, speeds: list[float], workers: int, out: Path) -> dict:
-    from policy.sweep import FlightSpec, run_sweep, wilson_interval
+    from policy.sweep import FlightSpec, run_sweep, success_cells
     from sitl.world import seeds_for_split
 
     seeds = seeds_for_split("test", flights)
     specs = [FlightSpec("student", f"static:{s}", v, policy_kw=(("model", str(model.resolve())),)) for v in speeds for s in seeds]
     specs += [FlightSpec("sps", f"static:{s}", v) for v in speeds for s in seeds]
     summary = run_sweep(specs, out / "results.jsonl", workers=workers)
-    cells: dict = {}
-    for spec, r in zip(specs, summary.results):
-        c = cells.setdefault((spec.policy, spec.speed_m_s), [0, 0])
-        c[0] += r.get("outcome") == "success"
-        c[1] += 1
-    return {k: (ok, n, *wilson_interval(ok, n)) for k, (ok, n) in cells.items()}
+    return {(pol, v): c for (pol, _, v), c in success_cells(specs, summary.results).items()}
 
 
 def main(a: argparse.Namespace) -> int:

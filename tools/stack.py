@@ -128,12 +128,10 @@ class FlightWatch:
         st = self.latest()
         if st is None:
             return None
-        c = self.course
         x, y, alt = st.pos_ned_m[0], st.pos_ned_m[1], -st.pos_ned_m[2]
         if st.collided:
             return "collision", f"at x = {x:.1f} m"
-        if not st.landed and not (c.x_min_m <= x <= c.x_max_m and c.y_min_m <= y <= c.y_max_m
-                                  and c.alt_min_m <= alt <= c.alt_max_m):
+        if not st.landed and not self.course.contains(st.pos_ned_m):
             return "out_of_bounds", f"at ({x:.1f}, {y:.1f}, {alt:.1f})"
         if x >= self.goal_x_m:
             return "success", f"x = {self.goal_x_m:g} m at t = {st.t_us / 1e6:.1f} s"

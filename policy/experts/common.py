@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -336,6 +336,7 @@ class Evaluation:
     relax_steps: int = 0
     piece_clearance_m: np.ndarray | None = None  # (C, J) per path piece
     horizon_pieces: int = 0  # pieces the choice was judged over (J: the whole path)
+    rescore: Callable[[np.ndarray], np.ndarray] | None = None  # score of these candidates for another clearance
 
 
 class CandidateExpert:
@@ -398,19 +399,19 @@ class CandidateExpert:
         clear = pieces.min(axis=1)
         axis = self.sampling_axis(np.asarray(obs.state.vel_ned_m_s))
         goal = np.array([max(obs.goal_x_m, p[0] + float(length.max())), 0.0, -obs.hold_alt_m])
-        self._score_args = (p, d, length, axis, goal, obs.hold_alt_m)
-        sc = score_candidates(p, d, length, clear, axis, goal, obs.hold_alt_m, self.score_cfg)
-        return Evaluation(wp, clear, sc, piece_clearance_m=pieces, horizon_pieces=pieces.shape[1])
+        def rescore(c: np.ndarray) -> np.ndarray:
+            return score_candidates(p, d, length, c, axis, goal, obs.hold_alt_m, self.score_cfg)
+
+        return Evaluation(wp, clear, rescore(clear), piece_clearance_m=pieces, horizon_pieces=pieces.shape[1],
+                          rescore=rescore)
 
     def select(self, ev: Evaluation) -> None:
         """Fill ``ev.index``/``margin_m``/``relax_steps``/``horizon_pieces`` (see FeasibilityConfig)."""
-        if not self.feas.relax_horizon or ev.piece_clearance_m is None:
+        if not self.feas.relax_horizon or ev.piece_clearance_m is None or ev.rescore is None:
             ev.index, ev.margin_m, ev.relax_steps = relax_and_select(ev.clearance_m, ev.score, self.feas)
             return
-        p, d, length, axis, goal, alt = self._score_args
         ev.index, ev.margin_m, ev.relax_steps, ev.horizon_pieces = relax_horizon_and_select(
-            ev.piece_clearance_m, ev.score,
-            lambda clear: score_candidates(p, d, length, clear, axis, goal, alt, self.score_cfg), self.feas)
+            ev.piece_clearance_m, ev.score, ev.rescore, self.feas)
 
     def feas_speed_floor(self) -> float:
         return 1.0

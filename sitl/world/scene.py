@@ -102,6 +102,12 @@ class CourseBox:
             if not getattr(self, lo) < getattr(self, hi):
                 raise ValueError(f"course box: {lo} must be < {hi}")
 
+    def contains(self, pos_ned_m) -> bool:
+        """Whether a NED position lies in the box (the out-of-bounds rule of a flight)."""
+        x, y, alt = pos_ned_m[0], pos_ned_m[1], -pos_ned_m[2]
+        return (self.x_min_m <= x <= self.x_max_m and self.y_min_m <= y <= self.y_max_m
+                and self.alt_min_m <= alt <= self.alt_max_m)
+
     @property
     def min_ned_m(self) -> np.ndarray:
         return np.array([self.x_min_m, self.y_min_m, -self.alt_max_m])
