@@ -80,6 +80,16 @@ class PerceptionConfig:
     scene_timeout_s: float = 30.0
     scene_retry_s: float = 0.5
     max_windows: int = 0  # stop after this many published frames (tests); 0 = run until a signal
+    # sub-frame render threads (SensorHeadConfig.render_threads); the frames are the same for any
+    # count. 0 = auto: 2 in lockstep, where the SITL and the companion wait for the frame and the
+    # second core is idle (tools/bench companion, OFFBOARD part: 2.06-2.19x vs 1.47x with one); 1
+    # when free-running, where they share the two cores with it: the real-time p99 latency
+    # varied from run to run (24-68 ms) with either count, so no gain was shown there
+    render_threads: int = 0
+
+    @property
+    def threads(self) -> int:
+        return self.render_threads or (2 if self.lockstep else 1)
 
     def __post_init__(self) -> None:
         if not self.vehicle or "/" in self.vehicle or "*" in self.vehicle:
@@ -90,6 +100,8 @@ class PerceptionConfig:
             raise ValueError("scene_timeout_s and scene_retry_s must be > 0")
         if self.max_windows < 0:
             raise ValueError("max_windows must be >= 0")
+        if self.render_threads < 0:
+            raise ValueError(f"render_threads must be >= 0 (0: auto), got {self.render_threads}")
         if not 0 < self.frame_rate_hz <= 1000:
             raise ValueError(f"frame rate must be in (0, 1000] Hz, got {self.frame_rate_hz}")
 
@@ -151,7 +163,8 @@ def main(cfg: PerceptionConfig) -> int:
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     session = zenoh.open(zenoh_config(cfg.zenoh_connect, cfg.zenoh_listen))
     try:
-        head_cfg = SensorHeadConfig(camera=cfg.camera, subframes=cfg.subframes, network_size_px=cfg.network_size_px)
+        head_cfg = SensorHeadConfig(camera=cfg.camera, subframes=cfg.subframes, network_size_px=cfg.network_size_px,
+                                    render_threads=cfg.threads)
         head = SensorHead(head_cfg)
         queue = _StateQueue(cfg.lockstep)
         sub = session.declare_subscriber(state_key(cfg.vehicle), queue.on_sample)
@@ -167,7 +180,10 @@ def main(cfg: PerceptionConfig) -> int:
         print(f"fusionfly perception for {cfg.vehicle}: scene {scene.kind}:{scene.seed}, "
               f"{cfg.camera.width_px}x{cfg.camera.height_px} -> {cfg.network_size_px}px, {mode}", flush=True)
         print(f"Zenoh             state {state_key(cfg.vehicle)} -> frame {frame_key(cfg.vehicle)}", flush=True)
-        seq = _run(cfg, head, scene, queue, pub, stop)
+        try:
+            seq = _run(cfg, head, scene, queue, pub, stop)
+        finally:
+            head.close()
         sub.undeclare()
         pub.undeclare()
         print(f"perception stopped after {seq} frames", flush=True)
@@ -242,6 +258,8 @@ def cli(argv: list[str] | None = None) -> int:
     ap.add_argument("--lockstep", action="store_true", help="render every state in order (SITL --lockstep)")
     ap.add_argument("--frame-rate", type=float, default=30.0, help="frames per second of simulated time (the SITL's control rate)")
     ap.add_argument("--scene-timeout", type=float, default=30.0, help="seconds to wait for the SITL's scene")
+    ap.add_argument("--render-threads", type=int, default=0,
+                    help="threads rendering sub-frames, same frames for any count (0: 2 in lockstep, else 1)")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(name)s: %(message)s")
@@ -249,7 +267,7 @@ def cli(argv: list[str] | None = None) -> int:
         cfg = PerceptionConfig(vehicle=a.vehicle, zenoh_connect=_endpoints(a.zenoh_connect),
                                zenoh_listen=_endpoints(a.zenoh_listen), network_size_px=a.size,
                                camera=DEFAULT_CAMERA.with_size(a.width, a.height), lockstep=a.lockstep,
-                               frame_rate_hz=a.frame_rate,
+                               frame_rate_hz=a.frame_rate, render_threads=a.render_threads,
                                scene_timeout_s=a.scene_timeout)
     except ValueError as e:
         ap.error(str(e))

@@ -24,6 +24,8 @@ rendering by 4× but its BEM, upsampled, cannot agree pixel for pixel with a nat
 """
 from __future__ import annotations
 
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,6 +51,14 @@ class SensorHeadConfig:
     texture: TextureConfig = field(default_factory=TextureConfig)
     network_size_px: int = NETWORK_SIZE_PX
     max_obstacle_speed_m_s: float = 0.0  # added to the flow bound for dynamic scenes
+    # threads rendering a span's sub-frames ahead of the event model (the render kernels release
+    # the GIL; events stay in order on the calling thread, so the output is the same for any
+    # count, tested). 1: render in the calling thread.
+    render_threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.render_threads < 1:
+            raise ValueError(f"render_threads must be >= 1, got {self.render_threads}")
 
 
 @dataclass(frozen=True)
@@ -84,6 +94,13 @@ class SensorHead:
         self._flow_version = -1  # the depth version _flow_cache was computed on
         self._flow_cache: dict[int, float] = {}
         self._pending_events: list[np.ndarray] = []
+        self._pool = ThreadPoolExecutor(cfg.render_threads, thread_name_prefix="render") if cfg.render_threads > 1 else None
+
+    def close(self) -> None:
+        """Stop the render threads (if any)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     def reset(self, scene: Scene, state: VehicleState) -> SensorOutput:
         """Start (or restart) at ``state``: the event references are its grayscale. Returns its
@@ -143,7 +160,7 @@ class SensorHead:
         dt_s = (state.t_us - a.t_us) * 1e-6
         v0 = np.nan_to_num(np.asarray(a.vel_ned_m_s, dtype=np.float64))
         v1 = np.nan_to_num(np.asarray(state.vel_ned_m_s, dtype=np.float64))
-        frame = None
+        poses = []
         for i in range(1, n + 1):
             tau = i / n
             if i == n:
@@ -151,17 +168,38 @@ class SensorHead:
             else:
                 pos, q = interpolate_pose(a.pos_ned_m, v0, a.q_frd_to_ned, state.pos_ned_m, v1,
                                           state.q_frd_to_ned, dt_s, tau)
-            t_us = a.t_us + tau * (state.t_us - a.t_us)
-            fresh = final_fresh and i == n
-            frame = self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if fresh else self._scratch)
-            ev = self.events.step(frame.gray, t_us, events=keep_events)
-            if keep_events and ev is not None:
-                self._pending_events.append(ev)
+            poses.append((pos, q, a.t_us + tau * (state.t_us - a.t_us)))
+        frame = None
+        if self._pool is None or n == 1:
+            for i, (pos, q, t_us) in enumerate(poses, 1):
+                fresh = final_fresh and i == n
+                frame = self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if fresh else self._scratch)
+                self._step_events(frame, t_us, keep_events)
+        else:
+            # up to 2 × threads sub-frames in flight, each in its own buffer; consumed in order
+            ahead = 2 * self.cfg.render_threads
+            render = self.renderer.render
+            futures: deque = deque()
+            for pos, q, t_us in poses:
+                futures.append((self._pool.submit(render, scene, pos, q, t_us * 1e-6), t_us))
+                if len(futures) >= ahead:
+                    fut, t = futures.popleft()
+                    frame = fut.result()
+                    self._step_events(frame, t, keep_events)
+            while futures:
+                fut, t = futures.popleft()
+                frame = fut.result()
+                self._step_events(frame, t, keep_events)
         assert frame is not None
         self._last, self._last_depth = state, frame.depth_m
         self._depth_version += 1
         self._pending_subframes += n
         return frame
+
+    def _step_events(self, frame, t_us: float, keep_events: bool) -> None:
+        ev = self.events.step(frame.gray, t_us, events=keep_events)
+        if keep_events and ev is not None:
+            self._pending_events.append(ev)
 
     def advance(self, scene: Scene, state: VehicleState, *, keep_events: bool = False,
                 n_subframes: int | None = None) -> int:

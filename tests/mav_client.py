@@ -54,6 +54,19 @@ class GroundStation:
                     raise
         raise AssertionError("unreachable")
 
+    def param_set(self, name: str, value: float, *, timeout_s: float = 2.0, target_system: int | None = None,
+                  attempts: int = 3):
+        """PARAM_SET, resent until the PARAM_VALUE echo arrives, as QGC does (same reason as
+        :meth:`command`). Returns the echo."""
+        for attempt in range(attempts):
+            self.conn.mav.param_set_send(target_system or self.target, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+            try:
+                return self.recv("PARAM_VALUE", timeout_s, cond=lambda m: m.param_id == name)
+            except TimeoutError:
+                if attempt == attempts - 1:
+                    raise
+        raise AssertionError("unreachable")
+
     def set_mode(self, main: int, sub: int = 0):
         return self.command(M.MAV_CMD_DO_SET_MODE, 1 | 128, main, sub)
 

@@ -7,7 +7,10 @@
    The flight ends by the course rules (collision, out of bounds, the goal; tools/stack.py
    FlightWatch) or after ``--seconds``; only the frames until then count.
 2. The companion's CPU per decision (it prints it) and its peak resident memory (VmHWM).
-3. Lockstep: the whole stack's real-time factor (simulated seconds of navigation per wall second).
+3. Lockstep: the whole stack's real-time factor, ``rtf_full_stack`` = simulated seconds per wall
+   second while the companion flies in OFFBOARD (wall clock from the arrival of the SITL's Zenoh
+   states, the record's ``wall_s``); ``rtf_end_to_end`` also counts process start-up, take-off
+   and writing the flight folder.
 Peer for reference (their report, not run here): gym-pybullet-drones 10.8x with 64x48 vision,
 without events or a learned policy. Last line: one JSON object.
 """
@@ -46,13 +49,13 @@ def _vm_hwm_mb(pid: int) -> float:
     return float("nan")
 
 
-def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path) -> dict:
+def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, render_threads: int) -> dict:
     from policy.runtime import OnnxPolicyRuntime
 
     lat_csv = tmp / "latency.csv"
     stack = Stack(tmp, instance=6)
     stack.start_sitl(scene, "--latency-log", str(lat_csv))
-    stack.start_perception(OnnxPolicyRuntime(model).image_size_px)
+    stack.start_perception(OnnxPolicyRuntime(model).image_size_px, "--render-threads", str(render_threads))
     stack.start_companion(model, speed)
     procs = stack.procs
     watch = FlightWatch(stack, scene_from_spec(scene).course)
@@ -83,17 +86,21 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path) -
             "outcome": ended[0] if ended else f"still flying after {seconds:g} s"}
 
 
-def lockstep(model: Path, scene: str, speed: float, tmp: Path) -> float:
+def lockstep(model: Path, scene: str, speed: float, tmp: Path, render_threads: int) -> dict[str, float]:
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, str(ROOT / "tools" / "fly"), "--lockstep", "--scene", scene, "--speed-mps", str(speed),
-                        "--model", str(model), "--instance", "7", "--out", str(tmp / "lockstep_flight")],
+                        "--model", str(model), "--instance", "7", "--out", str(tmp / "lockstep_flight"),
+                        "--render-threads", str(render_threads)],
                        cwd=ROOT, capture_output=True, text=True, timeout=900)
     wall = time.perf_counter() - t0
-    rec = pd.read_parquet(tmp / "lockstep_flight" / "record.parquet")
-    sim_s = float(rec.t_s.iloc[-1] - rec.t_s.iloc[0])
     if r.returncode not in (0, 4):
         raise RuntimeError(r.stdout + r.stderr)
-    return sim_s / wall
+    rec = pd.read_parquet(tmp / "lockstep_flight" / "record.parquet")
+    sim_s = float(rec.t_s.iloc[-1] - rec.t_s.iloc[0])
+    nav = rec[rec.nav_state == 14]  # OFFBOARD: perception, policy and SITL all in the loop
+    nav_rtf = float((nav.t_s.iloc[-1] - nav.t_s.iloc[0]) / (nav.wall_s.iloc[-1] - nav.wall_s.iloc[0])) if len(nav) > 1 else float("nan")
+    return {"rtf_offboard": nav_rtf, "rtf_end_to_end": sim_s / wall, "offboard_sim_s": float(nav.t_s.iloc[-1] - nav.t_s.iloc[0]) if len(nav) else 0.0,
+            "wall_s": wall}
 
 
 def main() -> int:
@@ -102,11 +109,12 @@ def main() -> int:
     ap.add_argument("--scene", default="static:2000001")
     ap.add_argument("--speed-mps", type=float, default=5.0)
     ap.add_argument("--seconds", type=float, default=25.0, help="real-time run length")
+    ap.add_argument("--render-threads", type=int, default=0, help="perception's sub-frame render threads (0: auto, 2 in lockstep, else 1)")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        rt = realtime(a.model, a.scene, a.speed_mps, a.seconds, tmp)
-        rtf = lockstep(a.model, a.scene, a.speed_mps, tmp)
+        rt = realtime(a.model, a.scene, a.speed_mps, a.seconds, tmp, a.render_threads)
+        rtf = lockstep(a.model, a.scene, a.speed_mps, tmp, a.render_threads)
     print(f"{'measure':48s} {'value':>12s}   target")
     print(f"real-time flight: {a.scene} at {a.speed_mps:g} m/s, outcome {rt['outcome']}; "
           f"{rt['n_setpoints']} frames until then")
@@ -114,10 +122,13 @@ def main() -> int:
     print(f"{'frame capture -> setpoint at SITL, p99':48s} {rt['latency_p99_ms']:10.2f} ms   <= 10 ms")
     print(f"{'companion CPU per decision':48s} {rt['decision_cpu_ms']:10.2f} ms   ({rt['decisions']} decisions)")
     print(f"{'companion peak RSS':48s} {rt['companion_rss_mb']:10.1f} MB")
-    print(f"{'full stack lockstep real-time factor':48s} {rtf:10.2f} x    >= 2x")
+    print(f"{'full stack lockstep real-time factor, OFFBOARD':48s} {rtf['rtf_offboard']:10.2f} x    >= 2x"
+          f"   ({rtf['offboard_sim_s']:.1f} s simulated)")
+    print(f"{'  end to end (start-up, take-off, plots incl.)':48s} {rtf['rtf_end_to_end']:10.2f} x    ({rtf['wall_s']:.1f} s wall)")
     print("peer (its report, not run here): gym-pybullet-drones 10.8x with 64x48 vision, no events, no learned policy")
     print(json.dumps({"latency_p50_ms": round(rt["latency_p50_ms"], 3), "latency_p99_ms": round(rt["latency_p99_ms"], 3),
-                      "companion_rss_mb": round(rt["companion_rss_mb"], 1), "rtf_full_stack": round(rtf, 3),
+                      "companion_rss_mb": round(rt["companion_rss_mb"], 1), "rtf_full_stack": round(rtf["rtf_offboard"], 3),
+                      "rtf_end_to_end": round(rtf["rtf_end_to_end"], 3),
                       "decision_cpu_ms": round(rt["decision_cpu_ms"], 3)}))
     return 0
 

@@ -151,6 +151,34 @@ def plots(cells: dict, scenes: tuple[str, ...], speeds: tuple[float, ...], out: 
     return files
 
 
+def kernel_baseline(seeds: list[int], speed_m_s: float = 17.0) -> dict[str, float]:
+    """The same flights with the compiled kernels (the default) and the numpy reference: mean
+    plan time per decision (µs) and real-time factor per expert, in this run, on one core."""
+    import time
+
+    from policy.experts import make_policy
+    from policy.runner import FlightConfig, fly
+    from sitl.world import scene_from_spec
+
+    out: dict[str, float] = {}
+    fly(make_policy("sps"), scene_from_spec(f"mixed:{seeds[0]}"), FlightConfig(speed_m_s=speed_m_s))  # load the JIT cache
+    for kern in ("numba", "numpy"):
+        for p in POLICIES:
+            plan = n = sim = wall = 0.0
+            for kind in ("static", "mixed", "forest"):
+                for seed in seeds:
+                    t0 = time.perf_counter()
+                    res = fly(make_policy(p, kernels=kern), scene_from_spec(f"{kind}:{seed}"), FlightConfig(speed_m_s=speed_m_s))
+                    wall += time.perf_counter() - t0
+                    s = res.summary()
+                    k = len(res.record)
+                    sim_s = float(res.record["t_s"].iloc[-1]) + 1.0 / 30.0 if k else 0.0  # as policy.sweep
+                    plan, n, sim = plan + s["mean_plan_time_s"] * k, n + k, sim + sim_s
+            out[f"plan_us_{p}_{kern}"] = 1e6 * plan / max(n, 1)
+            out[f"rtf_{p}_{kern}"] = sim / max(wall, 1e-9)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", type=int, default=50, help="test seeds per (scene, speed) cell (default 50)")
@@ -158,6 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("runs/bench_experts"), help="output folder (results.jsonl, experts.md, PNGs)")
     ap.add_argument("--scenes", default=",".join(SCENES))
     ap.add_argument("--speeds", default=",".join(f"{v:g}" for v in SPEEDS), help="m/s, comma separated")
+    ap.add_argument("--baseline-seeds", type=int, default=5,
+                    help="seeds per scene flown again at 17 m/s with the numpy reference kernels, in this run (0: skip)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
@@ -203,10 +233,13 @@ def main(argv: list[str] | None = None) -> int:
         "flights": len(results),
         "errors": len(errors),
     }
+    if a.baseline_seeds > 0:
+        key["kernel_baseline_17"] = kernel_baseline(list(seeds)[: a.baseline_seeds])
     files = [] if a.no_plots else plots(cells, scenes, speeds, a.out, results)
     doc = [f"# Expert experiment: SPS vs 16×16 grid ({a.flights} test seeds per cell)", "", table, "", paper, "",
            "accel ratios = SPS / grid in the 17 m/s static cell (mean over flights of per-flight max / mean |a|); "
-           "plan_speedup = grid / SPS mean wall time per decision over all cells; rtf = simulated s per wall s per worker.",
+           "plan_speedup = grid / SPS mean wall time per decision over all cells; rtf = simulated s per wall s per worker; "
+           "kernel_baseline_17 = the same 17 m/s flights with the compiled clearance kernels (default) and the numpy reference, on one core.",
            "", "```json", json.dumps(key, indent=1), "```", ""] + [f"![{f}]({f})" for f in files]
     (a.out / "experts.md").write_text("\n".join(doc) + "\n")
     print(table)

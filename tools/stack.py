@@ -109,6 +109,8 @@ class FlightWatch:
 
         self.course, self.goal_x_m = course, goal_x_m
         self.states: list = []
+        self.wall_s: list[float] = []  # arrival of each state, monotonic s since the watch opened
+        self._t0 = time.monotonic()
         self._lock = threading.Lock()
         self._decode = VehicleState.decode
         self._session = zenoh.open(zenoh_config(connect=(stack.endpoint,)))
@@ -118,6 +120,7 @@ class FlightWatch:
         st = self._decode(sample.payload.to_bytes())
         with self._lock:
             self.states.append(st)
+            self.wall_s.append(time.monotonic() - self._t0)
 
     def latest(self):
         with self._lock:

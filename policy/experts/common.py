@@ -23,6 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from policy.experts import kernels
 from policy.interface import Command, Observation
 
 __all__ = [
@@ -62,10 +63,23 @@ class FeasibilityConfig:
     # the paper's rule (relax the margin over the whole path until a command exists).
     relax_horizon: bool = True
     horizon_margin_m: float = 0.1
+    # dead-end check (not in the paper; 0 = off): every candidate that keeps horizon_margin_m is
+    # continued from the end of its path by a fan of flights of the same length about the
+    # sampling axis, yaw (and, where vertical moves are allowed, pitch) in
+    # linspace(-continuation_angle_rad, +continuation_angle_rad, 2 k + 1), k = continuation_steps;
+    # the best of the fan's clearances counts as one more piece of the candidate's path.
+    continuation_steps: int = 0
+    continuation_angle_rad: float = math.pi / 6
+    continuation_samples: int = 3
+    # "numba": the compiled loops of policy/experts/kernels.py; "numpy": the matrix formulation
+    # below (the reference; same clearances to rounding, tested)
+    kernels: str = "numba"
 
     def __post_init__(self) -> None:
         if not self.relax_step_m > 0:
             raise ValueError(f"relax_step_m must be > 0, got {self.relax_step_m}")
+        if self.kernels not in ("numba", "numpy"):
+            raise ValueError(f"kernels must be 'numba' or 'numpy', got {self.kernels!r}")
         if self.path_model not in ("segment", "response"):
             raise ValueError(f"path_model must be 'segment' or 'response', got {self.path_model!r}")
         if self.path_samples < 1 or not self.response_tau_s > 0 or self.response_delay_s < 0:
@@ -74,6 +88,8 @@ class FeasibilityConfig:
             raise ValueError(f"lookahead_max_m must be > 0, got {self.lookahead_max_m}")
         if self.lookahead_min_m < 0 or self.lookahead_time_s < 0 or not 0 < self.trapped_speed_factor <= 1:
             raise ValueError("lookahead_min_m, lookahead_time_s must be >= 0, trapped_speed_factor in (0, 1]")
+        if self.continuation_steps < 0 or self.continuation_samples < 1 or not 0 < self.continuation_angle_rad < math.pi / 2:
+            raise ValueError("continuation_steps must be >= 0, continuation_samples >= 1, continuation_angle_rad in (0, π/2)")
         if self.vehicle_radius_m < 0 or self.max_relax_steps < 0 or not self.dyn_dt_s > 0:
             raise ValueError("vehicle_radius_m and max_relax_steps must be >= 0, dyn_dt_s > 0")
 
@@ -105,12 +121,13 @@ class ScoreConfig:
 def frame_axes(axis_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(forward, lateral, vertical) unit vectors of a sampling frame: lateral = ẑ × forward
     (east for a north axis), vertical = forward × lateral (down for a level axis)."""
-    a = np.asarray(axis_ned, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    lat = np.cross([0.0, 0.0, 1.0], a)
-    n = np.linalg.norm(lat)
-    lat = np.array([0.0, 1.0, 0.0]) if n < 1e-9 else lat / n
-    return a, lat, np.cross(a, lat)
+    x, y, z = (float(c) for c in axis_ned)
+    n = math.sqrt(x * x + y * y + z * z)
+    x, y, z = x / n, y / n, z / n
+    h = math.hypot(x, y)  # ẑ × a = (-y, x, 0)
+    ly, lx = (1.0, 0.0) if h < 1e-9 else (x / h, -y / h)
+    # forward × lateral, with lateral = (lx, ly, 0)
+    return (np.array([x, y, z]), np.array([lx, ly, 0.0]), np.array([-z * ly, z * lx, x * ly - y * lx]))
 
 
 def _pieces_point_dist(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -130,6 +147,7 @@ class ObstacleModel:
 
     def __init__(self, scene: Any, cfg: FeasibilityConfig) -> None:
         self.cfg = cfg
+        self.compiled = cfg.kernels == "numba"
         self.course = getattr(scene, "course", None)
         snap = scene.obstacles_at(0.0)
         self.scene = scene
@@ -148,6 +166,11 @@ class ObstacleModel:
         self.cx = self.cxy[:, 0].copy()
         self.cr_max = float(cr.max()) if len(cr) else 0.0
         self.dr = snap.sphere_radii_m[self.n_static:]
+        b = self.course
+        self._bounds = np.array([b.y_min_m, b.y_max_m, b.alt_min_m, b.alt_max_m] if b is not None else [0.0] * 4)
+        self.sc, self.sx, self.cxy, self.cx = (np.ascontiguousarray(x, dtype=np.float64)
+                                               for x in (self.sc, self.sx, self.cxy, self.cx))
+        self.sr, self.cr, self.ch = (np.ascontiguousarray(x, dtype=np.float64) for x in (self.sr, self.cr, self.ch))
         self._lattice: dict[int, np.ndarray] = {}
 
     @property
@@ -187,23 +210,35 @@ class ObstacleModel:
 
     # ------------------------------------------------------------------ the swept-path test
     def predicted_path(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
-                       speed_m_s: float) -> tuple[np.ndarray, np.ndarray]:
+                       speed_m_s: float, samples: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(times (C, J+1) s from now, positions (C, J+1, 3)) of the flight toward each waypoint.
 
         ``segment``: the straight chord ``p + d·v·τ``. ``response``: the velocity relaxes from
         ``v0`` to ``v·d`` after ``response_delay_s`` with time constant ``response_tau_s``
         (the closed-loop response of our controller, measured), so the path bends out of the
-        current motion instead of jumping onto the chord."""
+        current motion instead of jumping onto the chord. ``p`` and ``v0`` are (3,) or one per
+        candidate (C, 3); ``samples`` overrides ``path_samples``."""
         cfg = self.cfg
-        tau = (length / speed_m_s)[:, None] * np.linspace(0.0, 1.0, cfg.path_samples + 1)[None, :]
-        u = speed_m_s * d
+        samples = cfg.path_samples if samples is None else samples
+        tau = (length / speed_m_s)[:, None] * np.linspace(0.0, 1.0, samples + 1)[None, :]
+        u = (speed_m_s * d)[:, None, :]
+        p = p[:, None, :] if p.ndim == 2 else p  # one start per candidate, or one for all
+        v0 = v0[:, None, :] if v0.ndim == 2 else v0
         if cfg.path_model == "segment":
-            return tau, p + tau[..., None] * u[:, None, :]
+            return tau, p + tau[..., None] * u
         dl, tc = cfg.response_delay_s, cfg.response_tau_s
         s = np.maximum(tau - dl, 0.0)[..., None]
         early = np.minimum(tau, dl)[..., None]
-        pos = p + early * v0 + s * u[:, None, :] + (v0 - u)[:, None, :] * tc * (1.0 - np.exp(-s / tc))
+        pos = p + early * v0 + s * u + (v0 - u) * tc * (1.0 - np.exp(-s / tc))
         return tau, pos
+
+    def end_velocity(self, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed_m_s: float) -> np.ndarray:
+        """Velocity (C, 3) at the end of :meth:`predicted_path` (where the continuation starts)."""
+        u = speed_m_s * d
+        if self.cfg.path_model == "segment":
+            return u
+        s = np.maximum(length / speed_m_s - self.cfg.response_delay_s, 0.0)[:, None]
+        return u + (v0 - u) * np.exp(-s / self.cfg.response_tau_s)
 
     def path_clearance(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
                        t_s: float, speed_m_s: float) -> np.ndarray:
@@ -211,11 +246,16 @@ class ObstacleModel:
         return self.piece_clearance(p, v0, d, length, t_s, speed_m_s).min(axis=1)
 
     def piece_clearance(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
-                        t_s: float, speed_m_s: float) -> np.ndarray:
-        """Clearance (C, J) of each of the ``path_samples`` pieces of every candidate's flight."""
+                        t_s: float | np.ndarray, speed_m_s: float, samples: int | None = None) -> np.ndarray:
+        """Clearance (C, J) of each of the ``path_samples`` (or ``samples``) pieces of every
+        candidate's flight; ``p``, ``v0`` (3,) or (C, 3) and ``t_s`` scalar or (C,) are where,
+        how fast and when each flight starts."""
         cfg = self.cfg
         speed = max(speed_m_s, 0.5)
-        tau, pos = self.predicted_path(p, np.asarray(v0, dtype=np.float64), d, length, speed)
+        if self.compiled:
+            return self._piece_clearance_compiled(p, v0, d, length, t_s, speed, samples)
+        tau, pos = self.predicted_path(np.asarray(p, dtype=np.float64), np.asarray(v0, dtype=np.float64),
+                                       d, length, speed, samples)
         C, J = len(d), pos.shape[1] - 1
         a, b = pos[:, :-1].reshape(-1, 3), pos[:, 1:].reshape(-1, 3)
         lo, hi = pos.reshape(-1, 3).min(axis=0), pos.reshape(-1, 3).max(axis=0)
@@ -239,12 +279,50 @@ class ObstacleModel:
                 dist = np.where(above > 0, np.hypot(np.maximum(dist, 0.0), above), dist)
                 best = np.minimum(best, dist.min(axis=1).reshape(C, J))
         if len(self.dr):
-            best = np.minimum(best, self._dynamic_clearance(pos, t_s + tau, lo, hi))
+            best = np.minimum(best, self._dynamic_clearance(pos, np.reshape(t_s, (-1, 1)) + tau, lo, hi))
         best = best - cfg.vehicle_radius_m
         if cfg.include_bounds and self.course is not None:
             m = self.bounds_clearance_samples(pos)
             best = np.minimum(best, np.minimum(m[:, :-1], m[:, 1:]))
         return best
+
+    def _piece_clearance_compiled(self, p, v0, d, length, t_s, speed: float, samples: int | None) -> np.ndarray:
+        """:meth:`piece_clearance` through :func:`kernels.static_pieces` (+ :func:`kernels.dynamic_min`)."""
+        cfg = self.cfg
+        C, J = len(d), cfg.path_samples if samples is None else samples
+        p = np.ascontiguousarray(np.broadcast_to(np.asarray(p, dtype=np.float64), (C, 3)))
+        v0 = np.ascontiguousarray(np.broadcast_to(np.asarray(v0, dtype=np.float64), (C, 3)))
+        tau, pos, out = np.empty((C, J + 1)), np.empty((C, J + 1, 3)), np.empty((C, J))
+        use_bounds = cfg.include_bounds and self.course is not None
+        kernels.static_pieces(p, v0, np.ascontiguousarray(d, dtype=np.float64), np.asarray(length, dtype=np.float64),
+                              float(speed), cfg.response_delay_s, cfg.response_tau_s, cfg.path_model == "segment",
+                              self.sx, self.sc, self.sr, self.sr_max, self.cx, self.cxy, self.cr, self.ch, self.cr_max,
+                              _BROAD_PAD_M, cfg.vehicle_radius_m, self._bounds, use_bounds, tau, pos, out)
+        if len(self.dr):
+            lo, hi = pos.reshape(-1, 3).min(axis=0), pos.reshape(-1, 3).max(axis=0)
+            dyn = self._dynamic_clearance(pos, np.reshape(t_s, (-1, 1)) + tau, lo, hi)
+            out = np.minimum(out, dyn - cfg.vehicle_radius_m)
+        return out
+
+    def continuation_clearance(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
+                               t_s: float, speed_m_s: float, fan: np.ndarray, todo: np.ndarray) -> np.ndarray:
+        """Per candidate (C,): the best clearance over the fan (K, 3 unit) of flights that
+        continue from the end of its path, for the candidates in ``todo`` (bool (C,)); +inf for
+        the others (see ``FeasibilityConfig.continuation_steps``)."""
+        out = np.full(len(d), np.inf)
+        idx = np.flatnonzero(todo)
+        if len(idx) == 0:
+            return out
+        speed = max(speed_m_s, 0.5)
+        v0 = np.asarray(v0, dtype=np.float64)
+        _, pos = self.predicted_path(np.asarray(p, dtype=np.float64), v0, d[idx], length[idx], speed, samples=1)
+        v_end = self.end_velocity(v0, d[idx], length[idx], speed)
+        K = len(fan)
+        c = self.piece_clearance(np.repeat(pos[:, -1], K, axis=0), np.repeat(v_end, K, axis=0),
+                                 np.tile(fan, (len(idx), 1)), np.repeat(length[idx], K),
+                                 t_s + np.repeat(length[idx] / speed, K), speed, self.cfg.continuation_samples)
+        out[idx] = c.min(axis=1).reshape(len(idx), K).max(axis=1)
+        return out
 
     def _dynamic_clearance(self, pos: np.ndarray, t_abs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Per piece (C, J): vehicle and obstacle both move linearly between samples, so the
@@ -255,6 +333,13 @@ class ObstacleModel:
         near = np.flatnonzero(np.all((cmax > lo - pad - r[:, None]) & (cmin < hi + pad + r[:, None]), axis=1))
         if len(near) == 0:
             return np.full((len(pos), pos.shape[1] - 1), np.inf)
+        if self.compiled:
+            x = t_abs / self.cfg.dyn_dt_s
+            k0, k1 = int(np.floor(x.min() + 1e-9)), int(np.floor(x.max() + 1e-9))
+            table = np.ascontiguousarray(np.stack([self._dyn_at_lattice(i) for i in range(k0, k1 + 2)])[:, near])
+            out = np.full((len(pos), pos.shape[1] - 1), np.inf)
+            kernels.dynamic_min(np.ascontiguousarray(pos), np.ascontiguousarray(x), table, k0, r[near], out)
+            return out
         cen, r = self.dynamic_centers(t_abs, near), r[near]  # (C, J+1, N, 3)
         e = pos[:, :-1, None, :] - cen[:, :-1]  # (C, J, N, 3) relative at interval start
         g = pos[:, 1:, None, :] - cen[:, 1:] - e
@@ -279,7 +364,7 @@ def score_candidates(p: np.ndarray, d: np.ndarray, length: np.ndarray, clearance
     """The paper's weighted score (C,) for candidate segments (see :class:`ScoreConfig`)."""
     w = p + d * length[:, None]
     g = goal_ned - p
-    g = g / max(float(np.linalg.norm(g)), 1e-9)
+    g = g / max(math.sqrt(float(g @ g)), 1e-9)
     s_goal = 0.5 * (1.0 + d @ g)
     s_safety = np.clip(clearance / cfg.safety_norm_m, 0.0, 1.0)
     x_off = np.abs(w[:, 1]) / cfg.lateral_norm_m
@@ -386,7 +471,7 @@ class CandidateExpert:
         p = np.asarray(obs.state.pos_ned_m, dtype=np.float64)
         wp = np.asarray(waypoints_ned_m, dtype=np.float64).reshape(-1, 3)
         seg = wp - p
-        length = np.linalg.norm(seg, axis=1)
+        length = np.sqrt(np.einsum("ck,ck->c", seg, seg))
         d = seg / np.maximum(length, 1e-9)[:, None]
         speed = max(self.commanded_speed(obs), self.feas_speed_floor())
         check = length
@@ -396,8 +481,13 @@ class CandidateExpert:
             check = np.minimum(check, self.feas.lookahead_max_m)
         pieces = self.model.piece_clearance(p, np.asarray(obs.state.vel_ned_m_s, dtype=np.float64), d, check,
                                             obs.t_s, speed)
-        clear = pieces.min(axis=1)
         axis = self.sampling_axis(np.asarray(obs.state.vel_ned_m_s))
+        if self.feas.continuation_steps > 0:
+            cont = self.model.continuation_clearance(
+                p, np.asarray(obs.state.vel_ned_m_s, dtype=np.float64), d, check, obs.t_s, speed,
+                self.continuation_fan(axis), pieces.min(axis=1) > self.feas.horizon_margin_m)
+            pieces = np.concatenate([pieces, cont[:, None]], axis=1)
+        clear = pieces.min(axis=1)
         goal = np.array([max(obs.goal_x_m, p[0] + float(length.max())), 0.0, -obs.hold_alt_m])
         def rescore(c: np.ndarray) -> np.ndarray:
             return score_candidates(p, d, length, c, axis, goal, obs.hold_alt_m, self.score_cfg)
@@ -413,6 +503,16 @@ class CandidateExpert:
         ev.index, ev.margin_m, ev.relax_steps, ev.horizon_pieces = relax_horizon_and_select(
             ev.piece_clearance_m, ev.score, ev.rescore, self.feas)
 
+    def continuation_fan(self, axis_ned: np.ndarray) -> np.ndarray:
+        """Unit directions (K, 3) of the dead-end check's continuation flights about ``axis_ned``."""
+        k, a = self.feas.continuation_steps, self.feas.continuation_angle_rad
+        yaw = np.linspace(-a, a, 2 * k + 1)
+        pitch = yaw if self.vertical_allowed() and not self.model.forest else np.zeros(1)
+        yy, pp = (g.ravel() for g in np.meshgrid(yaw, pitch))
+        fwd, lat, vert = frame_axes(axis_ned)
+        local = np.stack([np.cos(pp) * np.cos(yy), np.cos(pp) * np.sin(yy), np.sin(pp)], axis=1)
+        return local @ np.stack([fwd, lat, vert])
+
     def feas_speed_floor(self) -> float:
         return 1.0
 
@@ -424,13 +524,13 @@ class CandidateExpert:
         self.select(ev)
         self.last = ev
         d = ev.waypoints_ned_m[ev.index] - p
-        d = d / max(float(np.linalg.norm(d)), 1e-9)
+        d = d / max(math.sqrt(float(d @ d)), 1e-9)
         speed = self.commanded_speed(obs)
         if self.feas.trapped_speed_factor < 1.0 and ev.clearance_m[ev.index] <= self.feas.trapped_margin_m:
             speed *= self.feas.trapped_speed_factor
         v = speed * d
         if not self.vertical_allowed():  # xy-only: fly the horizontal direction, hold the course altitude
-            h = d[:2] / max(float(np.linalg.norm(d[:2])), 1e-9) * speed
+            h = d[:2] / max(math.hypot(d[0], d[1]), 1e-9) * speed
             return Command((float(h[0]), float(h[1]), math.nan), hold_alt_m=obs.hold_alt_m,
                            plan_time_s=time.perf_counter() - t0)
         return Command((float(v[0]), float(v[1]), float(v[2])), plan_time_s=time.perf_counter() - t0)

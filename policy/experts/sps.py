@@ -1,7 +1,7 @@
 """Spherical Principal Search (SPS), the paper's expert ("Efficient Expert Policy").
 
-Waypoints lie on the sphere of radius ``r = v_set`` (metres: the distance flown in one second)
-centred on the vehicle, in spherical coordinates about the sampling axis (the course direction
+Waypoints lie on the sphere of radius ``r = v_set`` (metres: the distance flown in one second;
+ours has a floor, ``r = max(v_set, radius_min_m = 8 m)``, see README.md) centred on the vehicle, in spherical coordinates about the sampling axis (the course direction
 +x by default):
 
     x = r cos φ,   y = r sin φ cos θ,   z = r sin φ sin θ           (paper, eq. coord_transform)
@@ -36,7 +36,7 @@ PHI_MAX_DEFAULT = math.pi / 6  # ours (30°), see README.md "SPS defaults vs the
 # make_policy("sps", preset=...): every deviation flag at its paper-literal value
 SPS_PRESETS: dict[str, dict] = {
     "paper": dict(phi_max_rad=PHI_MAX_PAPER, n_per_direction=8, directions="paper", axis="course",
-                  radius_m=None, launch_accel_m_s2=math.inf, lookahead_min_m=0.0, lookahead_time_s=0.0,
+                  radius_m=None, radius_min_m=0.0, launch_accel_m_s2=math.inf, lookahead_min_m=0.0, lookahead_time_s=0.0,
                   lookahead_max_m=math.inf, trapped_speed_factor=1.0, relax_horizon=False),
 }
 
@@ -48,6 +48,7 @@ class SpsConfig:
     directions: str = "paper"  # "paper": up/down/left/right for spheres, left/right in forest; "xy": left/right always
     axis: str = "course"  # sampling axis: "course" (+x) or "velocity" (current velocity)
     radius_m: float | None = None  # None: v_set (the paper)
+    radius_min_m: float = 8.0  # r = max(radius, radius_min_m): the grid's 8 m plane at low speed (README.md); paper: 0
     launch_accel_m_s2: float = math.inf  # commanded-speed ramp from hover (inf: step to v_set)
     feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
     score: ScoreConfig = field(default_factory=ScoreConfig)
@@ -92,7 +93,8 @@ class SpsExpert(CandidateExpert):
 
     @property
     def radius_m(self) -> float:
-        return self.cfg.radius_m if self.cfg.radius_m is not None else self.v_set_m_s
+        r = self.cfg.radius_m if self.cfg.radius_m is not None else self.v_set_m_s
+        return max(r, self.cfg.radius_min_m)
 
     def vertical_allowed(self) -> bool:
         return self.cfg.directions == "paper" and not self.model.forest

@@ -56,6 +56,11 @@ def test_that_the_full_stack_flies_a_seeded_course_in_lockstep_and_writes_the_fl
     assert rec.armed.any() and (-rec.z_m).max() > 2.5  # it took off to the course altitude
     assert summary["outcome"] in ("success", "collision", "out_of_bounds", "timeout")
     assert f"outcome: {summary['outcome']}" in r.stdout
+    # the same --out again is refused before anything starts, and the saved flight is untouched
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    again = _fly_tool(out, model_path, "--scene", SCENE, "--lockstep", "--instance", "3")
+    assert again.returncode == 2 and "flight folder already exists" in again.stderr, again.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
 def test_that_a_lockstep_multi_process_flight_matches_the_in_process_runner(tmp_path, model_path):

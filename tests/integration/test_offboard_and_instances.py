@@ -67,8 +67,7 @@ def test_that_two_instances_fly_independently(sitl_factory):
         try:
             assert a.wait_heartbeat(sysid=1).get_srcSystem() == 1
             assert b.wait_heartbeat(sysid=2).get_srcSystem() == 2
-            b.conn.mav.param_set_send(2, 1, b"MIS_TAKEOFF_ALT", 5.0, M.MAV_PARAM_TYPE_REAL32)
-            b.recv("PARAM_VALUE", 5.0, cond=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+            assert b.param_set("MIS_TAKEOFF_ALT", 5.0, target_system=2).param_value == pytest.approx(5.0)
             _takeoff(b)
             alt_b = b.recv("GLOBAL_POSITION_INT", 5.0).relative_alt / 1000.0
             alt_a = a.recv("GLOBAL_POSITION_INT", 5.0).relative_alt / 1000.0

@@ -225,6 +225,35 @@ def test_that_the_sensor_head_is_deterministic_and_windows_events():
         assert a.bem.any()
 
 
+def test_that_render_threads_give_the_same_frames_and_events_as_one_thread():
+    # the render threads only render ahead; the event model consumes the sub-frames in order,
+    # so any thread count must give bit-identical windows (and spans of 1 and of many sub-frames)
+    scene = generate_scene("mixed", 3)
+    q0, q1 = euler_to_quat(0, 0, 0.0), euler_to_quat(0, 0, 0.3)
+
+    def state(t_us, q):
+        return VehicleState(t_us=t_us, pos_ned_m=(2.0 + 12 * t_us * 1e-6, 1.0, -3.0), vel_ned_m_s=(12.0, 0, 0),
+                            q_frd_to_ned=q, rates_frd_rad_s=(0, 0, 0))
+
+    outs = []
+    for threads in (1, 3):
+        head = SensorHead(SensorHeadConfig(camera=CameraConfig(96, 72), render_threads=threads))
+        head.reset(scene, state(0, q0))
+        seq = [head.window(scene, state(33_333, q1), keep_events=True, n_subframes=11)]
+        head.advance(scene, state(50_000, q0), keep_events=True, n_subframes=5)
+        seq.append(head.window(scene, state(66_667, q1), keep_events=True))
+        seq.append(head.window(scene, state(100_000, q1), keep_events=True, n_subframes=1))
+        head.close()
+        outs.append(seq)
+    for a, b in zip(*outs):
+        assert a.n_subframes == b.n_subframes
+        for name in ("bem", "net_depth", "net_bem", "gray", "depth_m", "events"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert outs[0][0].n_subframes == 11 and outs[0][1].n_subframes >= 6 and outs[0][0].bem.any()
+    with pytest.raises(ValueError, match="render_threads"):
+        SensorHeadConfig(render_threads=0)
+
+
 def test_that_advancing_through_intermediate_states_gives_the_window_of_the_whole_span():
     # Constant velocity: the Hermite sub-frame poses are exact, so rendering the span to an
     # intermediate state first (advance) and the rest at the control instant (window) renders

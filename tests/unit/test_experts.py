@@ -206,8 +206,8 @@ def test_that_the_look_ahead_flag_checks_past_the_sphere_and_leaves_the_grid_unc
     scene = _scene([[18.0, 0.0, -3.0]], [0.4])
     obs = Observation(5.0, 5.0, VehicleState(5_000_000, POS, (5.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
                       5.0, 60.0, 3.0)
-    short = make_policy("sps", path_model="segment")
-    far = make_policy("sps", path_model="segment", lookahead_min_m=10.0)
+    short = make_policy("sps", path_model="segment", radius_min_m=0.0)
+    far = make_policy("sps", path_model="segment", radius_min_m=0.0, lookahead_min_m=10.0)
     for p in (short, far):
         p.reset(scene, 5.0)
         p.act(obs)
@@ -221,3 +221,13 @@ def test_that_the_look_ahead_flag_checks_past_the_sphere_and_leaves_the_grid_unc
         g.reset(scene, 5.0)
         g.act(obs)
     np.testing.assert_array_equal(g0.last.clearance_m, g8.last.clearance_m)
+
+
+@pytest.mark.parametrize("v_set, preset, radius", [(5.0, None, 8.0), (17.0, None, 17.0), (5.0, "paper", 5.0)])
+def test_that_the_waypoint_sphere_has_the_8_m_floor_by_default_and_v_set_in_the_paper_preset(v_set, preset, radius):
+    pol = make_policy("sps", **({"preset": preset} if preset else {}))
+    pol.reset(_scene([[50.0, 9.0, -9.0]], [0.1]), v_set)
+    obs = Observation(5.0, 5.0, VehicleState(5_000_000, POS, (v_set, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                      v_set, 60.0, 3.0)
+    pol.act(obs)
+    np.testing.assert_allclose(np.linalg.norm(pol.last.waypoints_ned_m - np.array(POS), axis=1), radius, atol=1e-9)

@@ -1,0 +1,111 @@
+"""The experts' compiled clearance kernels against the numpy reference, and the dead-end check."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from policy.experts import SpsConfig, SpsExpert, make_policy
+from policy.experts.common import _BROAD_PAD_M, FeasibilityConfig, ObstacleModel
+from policy.interface import Observation
+from sitl.msgs import VehicleState
+from sitl.world import Scene, StaticSpheres, scene_from_spec
+
+# The compiled kernels skip obstacles whose surface is farther than the broad-phase pad from a
+# piece, so below the pad (minus the vehicle radius) they must equal the reference; above it
+# they may only report a larger clearance than the pad (the score saturates at 2 m < pad).
+_EXACT_BELOW_M = _BROAD_PAD_M - FeasibilityConfig().vehicle_radius_m
+# the numpy reference expands |c - a|² - 2 t (c - a)·u + t², which cancels ~1e2 m² to the
+# squared distance: ~1e-13 m² of rounding, ~3e-7 m after the square root at contact
+_ATOL_M = 1e-6
+
+
+def _candidates(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    yaw, pitch = rng.uniform(-0.8, 0.8, n), rng.uniform(-0.4, 0.4, n)
+    d = np.stack([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)], axis=1)
+    return d, rng.uniform(3.0, 17.0, n)
+
+
+def _compare(ref: np.ndarray, fast: np.ndarray) -> None:
+    exact = ref < _EXACT_BELOW_M
+    assert exact.sum() > 0.2 * ref.size  # the draw really exercises the near field
+    np.testing.assert_allclose(fast[exact], ref[exact], atol=_ATOL_M, rtol=0)
+    assert np.all(fast[~exact] >= _EXACT_BELOW_M - _ATOL_M)
+
+
+@pytest.mark.parametrize("spec", ["static:2000011", "mixed:2000012", "forest:2000013"])
+@pytest.mark.parametrize("path_model", ["response", "segment"])
+def test_that_the_compiled_clearance_equals_the_numpy_reference(spec, path_model):
+    scene = scene_from_spec(spec)
+    ref = ObstacleModel(scene, FeasibilityConfig(path_model=path_model, kernels="numpy"))
+    fast = ObstacleModel(scene, FeasibilityConfig(path_model=path_model, kernels="numba"))
+    rng = np.random.default_rng(7)
+    for _ in range(12):
+        p = np.array([rng.uniform(0.0, 50.0), rng.uniform(-8.0, 8.0), -rng.uniform(1.0, 9.0)])
+        v0 = np.array([rng.uniform(3.0, 17.0), rng.uniform(-3.0, 3.0), rng.uniform(-1.0, 1.0)])
+        d, length = _candidates(rng, 40)
+        t_s, speed = rng.uniform(0.0, 20.0), rng.uniform(4.0, 17.0)
+        _compare(ref.piece_clearance(p, v0, d, length, t_s, speed), fast.piece_clearance(p, v0, d, length, t_s, speed))
+
+
+@pytest.mark.parametrize("spec", ["mixed:2000014", "forest:2000015"])
+def test_that_per_candidate_starts_and_times_match_the_reference(spec):
+    """The dead-end check's continuations start at each candidate's own point, velocity and time."""
+    scene = scene_from_spec(spec)
+    ref = ObstacleModel(scene, FeasibilityConfig(kernels="numpy"))
+    fast = ObstacleModel(scene, FeasibilityConfig(kernels="numba"))
+    rng = np.random.default_rng(8)
+    n = 60
+    p = np.stack([rng.uniform(10.0, 50.0, n), rng.uniform(-8.0, 8.0, n), -rng.uniform(1.0, 9.0, n)], axis=1)
+    v0 = np.stack([rng.uniform(3.0, 17.0, n), rng.uniform(-3.0, 3.0, n), rng.uniform(-1.0, 1.0, n)], axis=1)
+    d, length = _candidates(rng, n)
+    t_s = rng.uniform(0.0, 20.0, n)
+    _compare(ref.piece_clearance(p, v0, d, length, t_s, 12.0, samples=3),
+             fast.piece_clearance(p, v0, d, length, t_s, 12.0, samples=3))
+    # and one start per candidate is the same as flying each candidate alone
+    for i in (0, 17, 42):
+        one = ref.piece_clearance(p[i], v0[i], d[i:i + 1], length[i:i + 1], float(t_s[i]), 12.0, samples=3)
+        np.testing.assert_allclose(ref.piece_clearance(p, v0, d, length, t_s, 12.0, samples=3)[i], one[0], atol=1e-12)
+
+
+def test_that_numpy_and_compiled_experts_fly_the_same_flight():
+    from policy.runner import FlightConfig, fly
+
+    scene = scene_from_spec("mixed:2000016")
+    a = fly(make_policy("sps", kernels="numpy"), scene, FlightConfig(speed_m_s=13.0)).summary()
+    b = fly(make_policy("sps", kernels="numba"), scene, FlightConfig(speed_m_s=13.0)).summary()
+    assert a["outcome"] == b["outcome"]
+    assert math.isclose(a["final_x_m"], b["final_x_m"], abs_tol=1e-6)
+    assert math.isclose(a["min_clearance_m"], b["min_clearance_m"], abs_tol=1e-6)
+
+
+def _obs(v_set: float) -> Observation:
+    pos, t_s = (10.0, 0.0, -3.0), 5.0
+    st = VehicleState(int(t_s * 1e6), pos, (v_set, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    return Observation(t_s, t_s, st, v_set, 60.0, 3.0)
+
+
+def test_that_the_dead_end_check_turns_away_from_a_pocket_the_one_step_search_flies_into():
+    # a wall of spheres 14 m ahead across |y| <= 3 m: every path to the 10 m sphere is clear, but
+    # from the end of the straight ones no continuation within ±30° gets past the wall
+    wall_y = np.arange(-3.0, 3.01, 1.0)
+    centres = np.stack([np.full_like(wall_y, 24.0), wall_y, np.full_like(wall_y, -3.0)], axis=1)
+    scene = Scene(kind="static", static=StaticSpheres(centres, np.full(len(wall_y), 0.8)))
+    v_set = 10.0
+    plain = SpsExpert(SpsConfig(directions="xy", radius_min_m=0.0))
+    deep = SpsExpert(SpsConfig(directions="xy", radius_min_m=0.0, feasibility=FeasibilityConfig(continuation_steps=1)))
+    for pol in (plain, deep):
+        pol.reset(scene, v_set)
+        pol.act(_obs(v_set))
+    margin = plain.feas.d_safety_m
+    # the one-step search sees a clear, well-aligned path and takes (nearly) the straight one
+    assert plain.last.clearance_m[plain.last.index] > margin
+    chosen_plain = plain.last.waypoints_ned_m[plain.last.index]
+    # judged with the continuation piece, that choice is a dead end ...
+    same = int(np.argmin(np.linalg.norm(deep.last.waypoints_ned_m - chosen_plain, axis=1)))
+    assert deep.last.piece_clearance_m[same, -1] < 0.0
+    # ... and the deep search picks a candidate whose continuation clears the wall by the margin
+    assert deep.last.piece_clearance_m.shape[1] == plain.last.piece_clearance_m.shape[1] + 1
+    assert deep.last.clearance_m[deep.last.index] > margin
+    assert abs(deep.last.waypoints_ned_m[deep.last.index][1]) > abs(chosen_plain[1]) + 1.0
