@@ -16,7 +16,9 @@ Rules, one per line:
   pending), so at a control instant only the span since the last state is left to render.
 - Free running: latest-only. The subscriber keeps only the newest state; a dropped state only
   makes the next span longer (the sub-frame count adapts to the span); a frame is published
-  for the first state at or past each control instant.
+  for the first state at or past each control instant. Sub-frames are capped at
+  ``REALTIME_MAX_SUBFRAMES`` per control window (lockstep: the configured 48), so near
+  obstacles the renderer keeps up with the clock and the BEM gets coarser rather than late.
 - Lockstep (``lockstep=True``): every state is taken in arrival order (a FIFO), because the
   SITL waits for the companion's answer to each control period's frame; the states in between
   control instants are not rendered (no latency to hide), so each window is rendered from one
@@ -36,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import logging
 import math
 import signal
@@ -57,6 +60,7 @@ from sitl.world import Scene, SceneFileError, scene_from_json
 __all__ = ["PerceptionConfig", "PerceptionError", "main", "cli"]
 
 log = logging.getLogger("perception")
+REALTIME_MAX_SUBFRAMES = 12  # free-running default cap per control window (tools/bench companion)
 
 
 class PerceptionError(RuntimeError):
@@ -86,10 +90,21 @@ class PerceptionConfig:
     # when free-running, where they share the two cores with it: the real-time p99 latency
     # varied from run to run (24-68 ms) with either count, so no gain was shown there
     render_threads: int = 0
+    # sub-frames per control window at most (SubframeConfig.max_count). 0 = auto: the
+    # configured 48 in lockstep (the frames training and the in-process runner use); when
+    # free-running, REALTIME_MAX_SUBFRAMES, so that the renderer keeps up with the simulated
+    # clock near obstacles (then sub-frames lie farther apart than 3 px, a coarser BEM, instead
+    # of frames arriving late; README "Real time and lockstep")
+    max_subframes: int = 0
 
     @property
     def threads(self) -> int:
         return self.render_threads or (2 if self.lockstep else 1)
+
+    @property
+    def head_subframes(self) -> SubframeConfig:
+        cap = self.max_subframes or (self.subframes.max_count if self.lockstep else REALTIME_MAX_SUBFRAMES)
+        return dataclasses.replace(self.subframes, max_count=cap, min_count=min(self.subframes.min_count, cap))
 
     def __post_init__(self) -> None:
         if not self.vehicle or "/" in self.vehicle or "*" in self.vehicle:
@@ -100,6 +115,8 @@ class PerceptionConfig:
             raise ValueError("scene_timeout_s and scene_retry_s must be > 0")
         if self.max_windows < 0:
             raise ValueError("max_windows must be >= 0")
+        if self.max_subframes < 0:
+            raise ValueError(f"max_subframes must be >= 0 (0: auto), got {self.max_subframes}")
         if self.render_threads < 0:
             raise ValueError(f"render_threads must be >= 0 (0: auto), got {self.render_threads}")
         if not 0 < self.frame_rate_hz <= 1000:
@@ -163,7 +180,7 @@ def main(cfg: PerceptionConfig) -> int:
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     session = zenoh.open(zenoh_config(cfg.zenoh_connect, cfg.zenoh_listen))
     try:
-        head_cfg = SensorHeadConfig(camera=cfg.camera, subframes=cfg.subframes, network_size_px=cfg.network_size_px,
+        head_cfg = SensorHeadConfig(camera=cfg.camera, subframes=cfg.head_subframes, network_size_px=cfg.network_size_px,
                                     render_threads=cfg.threads)
         head = SensorHead(head_cfg)
         queue = _StateQueue(cfg.lockstep)
@@ -260,6 +277,8 @@ def cli(argv: list[str] | None = None) -> int:
     ap.add_argument("--scene-timeout", type=float, default=30.0, help="seconds to wait for the SITL's scene")
     ap.add_argument("--render-threads", type=int, default=0,
                     help="threads rendering sub-frames, same frames for any count (0: 2 in lockstep, else 1)")
+    ap.add_argument("--max-subframes", type=int, default=0,
+                    help=f"sub-frames per control window at most (0: 48 in lockstep, {REALTIME_MAX_SUBFRAMES} free-running)")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(name)s: %(message)s")
@@ -268,6 +287,7 @@ def cli(argv: list[str] | None = None) -> int:
                                zenoh_listen=_endpoints(a.zenoh_listen), network_size_px=a.size,
                                camera=DEFAULT_CAMERA.with_size(a.width, a.height), lockstep=a.lockstep,
                                frame_rate_hz=a.frame_rate, render_threads=a.render_threads,
+                               max_subframes=a.max_subframes,
                                scene_timeout_s=a.scene_timeout)
     except ValueError as e:
         ap.error(str(e))

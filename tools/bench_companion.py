@@ -49,13 +49,15 @@ def _vm_hwm_mb(pid: int) -> float:
     return float("nan")
 
 
-def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, render_threads: int) -> dict:
+def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, render_threads: int,
+             max_subframes: int = 0) -> dict:
     from policy.runtime import OnnxPolicyRuntime
 
     lat_csv = tmp / "latency.csv"
     stack = Stack(tmp, instance=6)
     stack.start_sitl(scene, "--latency-log", str(lat_csv))
-    stack.start_perception(OnnxPolicyRuntime(model).image_size_px, "--render-threads", str(render_threads))
+    stack.start_perception(OnnxPolicyRuntime(model).image_size_px, "--render-threads", str(render_threads),
+                           "--max-subframes", str(max_subframes), "-v")
     stack.start_companion(model, speed)
     procs = stack.procs
     watch = FlightWatch(stack, scene_from_spec(scene).course)
@@ -86,16 +88,17 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, r
             "outcome": ended[0] if ended else f"still flying after {seconds:g} s"}
 
 
-def lockstep(model: Path, scene: str, speed: float, tmp: Path, render_threads: int) -> dict[str, float]:
+def lockstep(model: Path, scene: str, speed: float, tmp: Path, render_threads: int, run: int = 0) -> dict[str, float]:
     t0 = time.perf_counter()
+    out = tmp / f"lockstep_flight_{run}"
     r = subprocess.run([sys.executable, str(ROOT / "tools" / "fly"), "--lockstep", "--scene", scene, "--speed-mps", str(speed),
-                        "--model", str(model), "--instance", "7", "--out", str(tmp / "lockstep_flight"),
+                        "--model", str(model), "--instance", "7", "--out", str(out),
                         "--render-threads", str(render_threads)],
                        cwd=ROOT, capture_output=True, text=True, timeout=900)
     wall = time.perf_counter() - t0
     if r.returncode not in (0, 4):
         raise RuntimeError(r.stdout + r.stderr)
-    rec = pd.read_parquet(tmp / "lockstep_flight" / "record.parquet")
+    rec = pd.read_parquet(out / "record.parquet")
     sim_s = float(rec.t_s.iloc[-1] - rec.t_s.iloc[0])
     nav = rec[rec.nav_state == 14]  # OFFBOARD: perception, policy and SITL all in the loop
     nav_rtf = float((nav.t_s.iloc[-1] - nav.t_s.iloc[0]) / (nav.wall_s.iloc[-1] - nav.wall_s.iloc[0])) if len(nav) > 1 else float("nan")
@@ -109,12 +112,23 @@ def main() -> int:
     ap.add_argument("--scene", default="static:2000001")
     ap.add_argument("--speed-mps", type=float, default=5.0)
     ap.add_argument("--seconds", type=float, default=25.0, help="real-time run length")
+    ap.add_argument("--max-subframes", type=int, default=0,
+                    help="perception's sub-frame cap per window in the real-time run (0: its free-running default)")
+    ap.add_argument("--lockstep-runs", type=int, default=3, help="lockstep flights; the median real-time factor is reported")
+    ap.add_argument("--keep", type=Path, default=None, help="keep the runs' files (latency.csv, logs, lockstep flight) in this folder")
     ap.add_argument("--render-threads", type=int, default=0, help="perception's sub-frame render threads (0: auto, 2 in lockstep, else 1)")
     a = ap.parse_args()
+    if a.lockstep_runs < 1:
+        ap.error("--lockstep-runs must be >= 1")
     with tempfile.TemporaryDirectory() as d:
-        tmp = Path(d)
-        rt = realtime(a.model, a.scene, a.speed_mps, a.seconds, tmp, a.render_threads)
-        rtf = lockstep(a.model, a.scene, a.speed_mps, tmp, a.render_threads)
+        tmp = Path(d) if a.keep is None else a.keep
+        tmp.mkdir(parents=True, exist_ok=True)
+        rt = realtime(a.model, a.scene, a.speed_mps, a.seconds, tmp, a.render_threads, a.max_subframes)
+        # the same deterministic flight a few times: its OFFBOARD part is short, so take the median
+        runs = sorted((lockstep(a.model, a.scene, a.speed_mps, tmp, a.render_threads, i) for i in range(a.lockstep_runs)),
+                      key=lambda x: x["rtf_offboard"])
+        rtf = runs[len(runs) // 2]
+        rtf["all"] = [round(x["rtf_offboard"], 3) for x in runs]
     print(f"{'measure':48s} {'value':>12s}   target")
     print(f"real-time flight: {a.scene} at {a.speed_mps:g} m/s, outcome {rt['outcome']}; "
           f"{rt['n_setpoints']} frames until then")
@@ -123,7 +137,7 @@ def main() -> int:
     print(f"{'companion CPU per decision':48s} {rt['decision_cpu_ms']:10.2f} ms   ({rt['decisions']} decisions)")
     print(f"{'companion peak RSS':48s} {rt['companion_rss_mb']:10.1f} MB")
     print(f"{'full stack lockstep real-time factor, OFFBOARD':48s} {rtf['rtf_offboard']:10.2f} x    >= 2x"
-          f"   ({rtf['offboard_sim_s']:.1f} s simulated)")
+          f"   (median of {rtf['all']}; {rtf['offboard_sim_s']:.1f} s simulated each)")
     print(f"{'  end to end (start-up, take-off, plots incl.)':48s} {rtf['rtf_end_to_end']:10.2f} x    ({rtf['wall_s']:.1f} s wall)")
     print("peer (its report, not run here): gym-pybullet-drones 10.8x with 64x48 vision, no events, no learned policy")
     print(json.dumps({"latency_p50_ms": round(rt["latency_p50_ms"], 3), "latency_p99_ms": round(rt["latency_p99_ms"], 3),
