@@ -157,6 +157,13 @@ class Commander:
     def takeoff(self, alt_above_home_m: float, st: RigidBodyState) -> int:
         if not math.isfinite(alt_above_home_m):
             alt_above_home_m = self.p.MIS_TAKEOFF_ALT
+        elif alt_above_home_m < self.p.MIS_TAKEOFF_ALT:
+            # PX4 (navigator/takeoff.cpp): a requested altitude below home + MIS_TAKEOFF_ALT is
+            # raised to it, with a critical message, not refused. MAVProxy's "takeoff 4" sends
+            # p7 = 4 (ArduPilot's relative altitude), which PX4 reads as AMSL.
+            if alt_above_home_m < self.p.MIS_TAKEOFF_ALT - 0.1:
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, f"Using minimum takeoff altitude: {self.p.MIS_TAKEOFF_ALT:.2f} m")
+            alt_above_home_m = self.p.MIS_TAKEOFF_ALT
         if not 0.5 <= alt_above_home_m <= 100.0:
             self.say(mavlink.MAV_SEVERITY_CRITICAL, f"Takeoff denied: altitude {alt_above_home_m:.1f} m")
             return DENIED
