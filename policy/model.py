@@ -29,9 +29,10 @@ from torchvision.models import mobilenet_v3_small
 
 from policy.features import STATE_DIM
 
-__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "load_backbone_weights"]
+__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "STATE_INPUTS", "load_backbone_weights"]
 
 VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
+STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8)}  # feature indices kept
 BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
 
 
@@ -43,8 +44,18 @@ class StudentConfig:
     state_dim: int = STATE_DIM
     state_hidden: int = 64
     head_hidden: int = 128
+    # which state features reach the state MLP (the others are multiplied by 0 inside the
+    # network, so the input signature stays (B, STATE_DIM)): "full", or "speed_alt" = only
+    # v_set and the altitude error (policy.features 7, 8). Why: the velocity direction and the
+    # attitude (the controller's tilt toward the current command) give away the expert's last
+    # command; a student fed them learns to repeat its own motion and never starts a dodge in
+    # closed loop (causal confusion). On data/cpu a linear fit of the label from the state alone
+    # has a validation MSE of 0.076 against 0.114 for the constant, and 0.089 from the depth.
+    state_inputs: str = "full"
 
     def __post_init__(self) -> None:
+        if self.state_inputs not in STATE_INPUTS:
+            raise ValueError(f"unknown state_inputs {self.state_inputs!r}; choose one of {', '.join(STATE_INPUTS)}")
         if self.variant not in VARIANTS:
             raise ValueError(f"unknown variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
         if self.image_size_px < 32 or self.image_size_px % 32:
@@ -94,6 +105,9 @@ class StudentNet(nn.Module):
         self.depth2event = CrossAttention(BACKBONE_CHANNELS, d) if cfg.variant in ("fusion", "depth2event") else None
         self.event2depth = CrossAttention(BACKBONE_CHANNELS, d) if cfg.variant in ("fusion", "event2depth") else None
         self.single_proj = nn.Linear(BACKBONE_CHANNELS, d) if cfg.variant in ("depth_only", "event_only") else None
+        mask = torch.zeros(cfg.state_dim)
+        mask[list(i for i in STATE_INPUTS[cfg.state_inputs] if i < cfg.state_dim)] = 1.0
+        self.register_buffer("state_mask", mask, persistent=False)
         self.state_mlp = nn.Sequential(nn.Linear(cfg.state_dim, cfg.state_hidden), nn.ReLU(), nn.Linear(cfg.state_hidden, cfg.state_hidden), nn.ReLU())
         self.head = nn.Sequential(nn.Linear(d + cfg.state_hidden, cfg.head_hidden), nn.ReLU(), nn.Linear(cfg.head_hidden, 2))
 
@@ -126,7 +140,7 @@ class StudentNet(nn.Module):
                 raise ValueError(f"{name} must have shape (B, 3, {s}, {s}), got {tuple(t.shape)}")
         if not torch.jit.is_tracing() and (state.ndim != 2 or state.shape[1] != self.cfg.state_dim):
             raise ValueError(f"state must have shape (B, {self.cfg.state_dim}), got {tuple(state.shape)}")
-        x = torch.cat([self.fused_feature(depth, bem), self.state_mlp(state)], dim=1)
+        x = torch.cat([self.fused_feature(depth, bem), self.state_mlp(state * self.state_mask)], dim=1)
         out = self.head(x)  # (B, 2)
         return F.normalize(out, dim=1, eps=1e-6)
 

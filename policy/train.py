@@ -5,6 +5,9 @@ Presets (``PRESETS``):
   flights, 12 epochs, batch 32. Smaller resolution is the stated compromise.
 - ``paper``: 224×224 px, 1000 trajectories from 50 scenes, 60 epochs, batch 64; CUDA with mixed
   precision where a GPU exists.
+Both show the network only v_set and the altitude error of the state (``state_inputs="speed_alt"``,
+see :class:`policy.model.StudentConfig`): fed the velocity and attitude, the cpu student learned
+to repeat its own motion (0 of 20 validation flights, no farther than flying straight).
 
 Outputs in ``out_dir``: ``checkpoint.pt`` (model, optimiser, epoch, RNG states; rewritten
 atomically each epoch; ``resume=True`` continues from it), ``best.pt`` (lowest validation loss),
@@ -56,8 +59,9 @@ class TrainConfig:
 
 
 PRESETS = {
-    "cpu": dict(model=StudentConfig(image_size_px=96), epochs=12, batch_size=32),
-    "paper": dict(model=StudentConfig(image_size_px=224), epochs=60, batch_size=64),
+    # both feed the network only v_set and the altitude error of the state (StudentConfig.state_inputs)
+    "cpu": dict(model=StudentConfig(image_size_px=96, state_inputs="speed_alt"), epochs=12, batch_size=32),
+    "paper": dict(model=StudentConfig(image_size_px=224, state_inputs="speed_alt"), epochs=60, batch_size=64),
 }
 
 

@@ -26,7 +26,8 @@ def pipeline(tmp_path_factory):
     ccfg = CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1)
     jobs = [Job("static:1", 5.0, 0), Job("forest:2", 5.0, 1)]
     manifest = collect(ccfg, jobs=jobs, progress=False)
-    tcfg = TrainConfig(dataset_dir=root / "data", out_dir=root / "run", model=StudentConfig(image_size_px=SIZE),
+    tcfg = TrainConfig(dataset_dir=root / "data", out_dir=root / "run",
+                       model=StudentConfig(image_size_px=SIZE, state_inputs="speed_alt"),
                        epochs=2, batch_size=16, max_steps_per_epoch=4, val_fraction=0.5, num_threads=2)
     row = train(tcfg, progress=False)
     model = load_student(root / "run" / "best.pt")

@@ -105,3 +105,20 @@ def test_that_wrong_shapes_and_variants_are_refused():
         net(d[:, :1], b, s)
     with pytest.raises(ValueError, match="state must have shape"):
         net(d, b, s[:, :5])
+
+
+def test_that_speed_alt_state_inputs_hide_the_motion_features_from_the_network():
+    torch.manual_seed(0)
+    net = StudentNet(StudentConfig(image_size_px=S, state_inputs="speed_alt")).eval()
+    d, b, s = _inputs()
+    s.requires_grad_(True)
+    net(d, b, s)[:, 1].sum().backward()
+    g = s.grad.abs().sum(dim=0)
+    assert torch.all(g[:7] == 0)  # velocity / v_set and attitude: exactly no influence
+    assert torch.all(g[7:] > 0)  # v_set and the altitude error: used
+    full = StudentNet(StudentConfig(image_size_px=S)).eval()
+    s2 = s.detach().clone().requires_grad_(True)
+    full(d, b, s2)[:, 1].sum().backward()
+    assert torch.all(s2.grad.abs().sum(dim=0) > 0)
+    with pytest.raises(ValueError, match="state_inputs"):
+        StudentConfig(state_inputs="velocity")
