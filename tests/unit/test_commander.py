@@ -55,3 +55,19 @@ def test_that_offboard_on_the_ground_idles_until_a_climb_is_commanded():
         c.offboard_setpoint(TrajectorySetpoint(vel_ned_m_s=(0.0, 0.0, -1.0)))
         sim.run_for(1 / 30)
     assert not c.landed and -sim.state.pos_ned_m[2] > 1.0
+
+
+@pytest.mark.parametrize("requested_m, climbs_to_m, says_minimum", [
+    (-484.0, 2.5, True),  # MAVProxy's "takeoff 4": p7 = 4 m AMSL, 484 m below home
+    (2.45, 2.5, False),  # within 10 cm of the minimum: raised silently (PX4)
+    (6.0, 6.0, False),
+])
+def test_that_a_takeoff_below_mis_takeoff_alt_is_raised_to_it_as_px4_does(requested_m, climbs_to_m, says_minimum):
+    sim = Simulation()
+    c = sim.commander
+    assert c.takeoff(requested_m, sim.state) == M.MAV_RESULT_ACCEPTED
+    assert c.arm(True) == M.MAV_RESULT_ACCEPTED
+    sim.run_for(8.0)
+    assert c.nav_state == NavState.AUTO_LOITER
+    assert -sim.state.pos_ned_m[2] == pytest.approx(climbs_to_m, abs=0.15)
+    assert any("Using minimum takeoff altitude: 2.50 m" in t for t in _texts(sim)) == says_minimum
