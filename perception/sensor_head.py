@@ -170,36 +170,33 @@ class SensorHead:
                                           state.q_frd_to_ned, dt_s, tau)
             poses.append((pos, q, a.t_us + tau * (state.t_us - a.t_us)))
         frame = None
-        if self._pool is None or n == 1:
-            for i, (pos, q, t_us) in enumerate(poses, 1):
-                fresh = final_fresh and i == n
-                frame = self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if fresh else self._scratch)
-                self._step_events(frame, t_us, keep_events)
-        else:
-            # up to 2 × threads sub-frames in flight, each in its own buffer; consumed in order
-            ahead = 2 * self.cfg.render_threads
-            render = self.renderer.render
-            futures: deque = deque()
-            for pos, q, t_us in poses:
-                futures.append((self._pool.submit(render, scene, pos, q, t_us * 1e-6), t_us))
-                if len(futures) >= ahead:
-                    fut, t = futures.popleft()
-                    frame = fut.result()
-                    self._step_events(frame, t, keep_events)
-            while futures:
-                fut, t = futures.popleft()
-                frame = fut.result()
-                self._step_events(frame, t, keep_events)
+        for (_, _, t_us), frame in zip(poses, self._render_in_order(scene, poses, final_fresh)):
+            ev = self.events.step(frame.gray, t_us, events=keep_events)
+            if keep_events and ev is not None:
+                self._pending_events.append(ev)
         assert frame is not None
         self._last, self._last_depth = state, frame.depth_m
         self._depth_version += 1
         self._pending_subframes += n
         return frame
 
-    def _step_events(self, frame, t_us: float, keep_events: bool) -> None:
-        ev = self.events.step(frame.gray, t_us, events=keep_events)
-        if keep_events and ev is not None:
-            self._pending_events.append(ev)
+    def _render_in_order(self, scene: Scene, poses: list, final_fresh: bool):
+        """The span's frames in time order. One thread: rendered here into the scratch buffer
+        (the last into a fresh one when it is the window's). Several: up to 2 × threads frames
+        in flight on the pool, each in its own buffer, consumed in order by the event model."""
+        if self._pool is None or len(poses) == 1:
+            for i, (pos, q, t_us) in enumerate(poses, 1):
+                fresh = final_fresh and i == len(poses)
+                yield self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if fresh else self._scratch)
+            return
+        ahead = 2 * self.cfg.render_threads
+        futures: deque = deque()
+        for pos, q, t_us in poses:
+            futures.append(self._pool.submit(self.renderer.render, scene, pos, q, t_us * 1e-6))
+            if len(futures) >= ahead:
+                yield futures.popleft().result()
+        while futures:
+            yield futures.popleft().result()
 
     def advance(self, scene: Scene, state: VehicleState, *, keep_events: bool = False,
                 n_subframes: int | None = None) -> int:

@@ -39,33 +39,32 @@ class GroundStation:
                 return m
         raise TimeoutError(f"no {msg_type} within {timeout_s} s")
 
-    def command(self, cmd: int, *params: float, timeout_s: float = 3.0, target_system: int | None = None,
-                attempts: int = 3):
-        """COMMAND_LONG with retries, as QGC and MAVSDK do (the confirmation field counts the
-        attempt): on a loaded machine a burst of telemetry can overflow this socket's buffer
-        and take the ACK with it."""
-        p = list(params) + [0.0] * (7 - len(params))
-        for confirmation in range(attempts):
-            self.conn.mav.command_long_send(target_system or self.target, 1, cmd, confirmation, *p)
-            try:
-                return self.recv("COMMAND_ACK", timeout_s, cond=lambda m: m.command == cmd)
-            except TimeoutError:
-                if confirmation == attempts - 1:
-                    raise
-        raise AssertionError("unreachable")
-
-    def param_set(self, name: str, value: float, *, timeout_s: float = 2.0, target_system: int | None = None,
-                  attempts: int = 3):
-        """PARAM_SET, resent until the PARAM_VALUE echo arrives, as QGC does (same reason as
-        :meth:`command`). Returns the echo."""
+    def request(self, send, reply_type: str, cond, timeout_s: float, attempts: int):
+        """``send(attempt)`` until a ``reply_type`` message meeting ``cond`` arrives, as QGC and
+        MAVSDK retry: on a loaded machine a burst of telemetry can overflow this socket's
+        buffer and take the reply with it. Raises TimeoutError after the last attempt."""
         for attempt in range(attempts):
-            self.conn.mav.param_set_send(target_system or self.target, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+            send(attempt)
             try:
-                return self.recv("PARAM_VALUE", timeout_s, cond=lambda m: m.param_id == name)
+                return self.recv(reply_type, timeout_s, cond=cond)
             except TimeoutError:
                 if attempt == attempts - 1:
                     raise
-        raise AssertionError("unreachable")
+        raise ValueError(f"attempts must be >= 1, got {attempts}")
+
+    def command(self, cmd: int, *params: float, timeout_s: float = 3.0, target_system: int | None = None,
+                attempts: int = 3):
+        """COMMAND_LONG with retries (the confirmation field counts the attempt); returns the ACK."""
+        p = list(params) + [0.0] * (7 - len(params))
+        return self.request(lambda k: self.conn.mav.command_long_send(target_system or self.target, 1, cmd, k, *p),
+                            "COMMAND_ACK", lambda m: m.command == cmd, timeout_s, attempts)
+
+    def param_set(self, name: str, value: float, *, timeout_s: float = 2.0, target_system: int | None = None,
+                  attempts: int = 3):
+        """PARAM_SET, resent until the PARAM_VALUE echo arrives; returns the echo."""
+        return self.request(lambda _: self.conn.mav.param_set_send(target_system or self.target, 1, name.encode(), value,
+                                                                   M.MAV_PARAM_TYPE_REAL32),
+                            "PARAM_VALUE", lambda m: m.param_id == name, timeout_s, attempts)
 
     def set_mode(self, main: int, sub: int = 0):
         return self.command(M.MAV_CMD_DO_SET_MODE, 1 | 128, main, sub)

@@ -101,9 +101,9 @@ def lockstep(model: Path, scene: str, speed: float, tmp: Path, render_threads: i
     rec = pd.read_parquet(out / "record.parquet")
     sim_s = float(rec.t_s.iloc[-1] - rec.t_s.iloc[0])
     nav = rec[rec.nav_state == 14]  # OFFBOARD: perception, policy and SITL all in the loop
-    nav_rtf = float((nav.t_s.iloc[-1] - nav.t_s.iloc[0]) / (nav.wall_s.iloc[-1] - nav.wall_s.iloc[0])) if len(nav) > 1 else float("nan")
-    return {"rtf_offboard": nav_rtf, "rtf_end_to_end": sim_s / wall, "offboard_sim_s": float(nav.t_s.iloc[-1] - nav.t_s.iloc[0]) if len(nav) else 0.0,
-            "wall_s": wall}
+    nav_sim_s = float(nav.t_s.iloc[-1] - nav.t_s.iloc[0]) if len(nav) > 1 else 0.0
+    nav_rtf = nav_sim_s / float(nav.wall_s.iloc[-1] - nav.wall_s.iloc[0]) if len(nav) > 1 else float("nan")
+    return {"rtf_offboard": nav_rtf, "rtf_end_to_end": sim_s / wall, "offboard_sim_s": nav_sim_s, "wall_s": wall}
 
 
 def main() -> int:

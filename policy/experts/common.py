@@ -192,21 +192,22 @@ class ObstacleModel:
         """Dynamic sphere centres (..., N, 3) at times ``t_s`` (any shape): ``scene.obstacles_at``
         on a lattice of ``dyn_dt_s``, cached, linearly interpolated in between."""
         t = np.asarray(t_s, dtype=np.float64)
+        k0, table = self.dynamic_lattice(float(t.min()), float(t.max()))
+        return self._interpolate(k0, table if subset is None else table[:, subset], t)
+
+    def _interpolate(self, k0: int, table: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Centres (..., N, 3) at times ``t`` from the lattice ``table`` (K, N, 3) starting at step k0."""
         x = t / self.cfg.dyn_dt_s
         k = np.floor(x + 1e-9).astype(np.int64)
-        k0 = int(k.min())
-        table = np.stack([self._dyn_at_lattice(i) for i in range(k0, int(k.max()) + 2)])  # (K, N, 3)
-        if subset is not None:
-            table = table[:, subset]
         frac = (x - k)[..., None, None]
         return (1.0 - frac) * table[k - k0] + frac * table[k - k0 + 1]
 
-    def dynamic_swept_box(self, t0_s: float, t1_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Per dynamic sphere, the box (min, max (N, 3)) its centre sweeps over [t0, t1]."""
+    def dynamic_lattice(self, t0_s: float, t1_s: float) -> tuple[int, np.ndarray]:
+        """(k0, centres (K, N, 3)) of every dynamic sphere at the lattice steps k0 .. k0+K−1
+        that bracket [t0, t1] (the last one past t1, for interpolation)."""
         dt = self.cfg.dyn_dt_s
-        ks = range(math.floor(t0_s / dt + 1e-9), math.floor(t1_s / dt + 1e-9) + 2)
-        table = np.stack([self._dyn_at_lattice(i) for i in ks])
-        return table.min(axis=0), table.max(axis=0)
+        k0, k1 = math.floor(t0_s / dt + 1e-9), math.floor(t1_s / dt + 1e-9)
+        return k0, np.stack([self._dyn_at_lattice(i) for i in range(k0, k1 + 2)])
 
     # ------------------------------------------------------------------ the swept-path test
     def predicted_path(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
@@ -328,19 +329,18 @@ class ObstacleModel:
         """Per piece (C, J): vehicle and obstacle both move linearly between samples, so the
         closest approach is the distance of the relative segment to the origin (exact)."""
         pad = _BROAD_PAD_M
-        cmin, cmax = self.dynamic_swept_box(float(t_abs.min()), float(t_abs.max()))
+        k0, table = self.dynamic_lattice(float(t_abs.min()), float(t_abs.max()))  # one lattice per call
+        cmin, cmax = table.min(axis=0), table.max(axis=0)  # the swept box of each centre
         r = self.dr
         near = np.flatnonzero(np.all((cmax > lo - pad - r[:, None]) & (cmin < hi + pad + r[:, None]), axis=1))
         if len(near) == 0:
             return np.full((len(pos), pos.shape[1] - 1), np.inf)
         if self.compiled:
-            x = t_abs / self.cfg.dyn_dt_s
-            k0, k1 = int(np.floor(x.min() + 1e-9)), int(np.floor(x.max() + 1e-9))
-            table = np.ascontiguousarray(np.stack([self._dyn_at_lattice(i) for i in range(k0, k1 + 2)])[:, near])
             out = np.full((len(pos), pos.shape[1] - 1), np.inf)
-            kernels.dynamic_min(np.ascontiguousarray(pos), np.ascontiguousarray(x), table, k0, r[near], out)
+            kernels.dynamic_min(np.ascontiguousarray(pos), np.ascontiguousarray(t_abs / self.cfg.dyn_dt_s),
+                                np.ascontiguousarray(table[:, near]), k0, r[near], out)
             return out
-        cen, r = self.dynamic_centers(t_abs, near), r[near]  # (C, J+1, N, 3)
+        cen, r = self._interpolate(k0, table[:, near], t_abs), r[near]  # (C, J+1, N, 3)
         e = pos[:, :-1, None, :] - cen[:, :-1]  # (C, J, N, 3) relative at interval start
         g = pos[:, 1:, None, :] - cen[:, 1:] - e
         gg = np.einsum("cjnk,cjnk->cjn", g, g)
@@ -479,13 +479,12 @@ class CandidateExpert:
             check = np.maximum(length, max(self.feas.lookahead_min_m, self.feas.lookahead_time_s * speed))
         if math.isfinite(self.feas.lookahead_max_m):
             check = np.minimum(check, self.feas.lookahead_max_m)
-        pieces = self.model.piece_clearance(p, np.asarray(obs.state.vel_ned_m_s, dtype=np.float64), d, check,
-                                            obs.t_s, speed)
-        axis = self.sampling_axis(np.asarray(obs.state.vel_ned_m_s))
+        v0 = np.asarray(obs.state.vel_ned_m_s, dtype=np.float64)
+        pieces = self.model.piece_clearance(p, v0, d, check, obs.t_s, speed)
+        axis = self.sampling_axis(v0)
         if self.feas.continuation_steps > 0:
-            cont = self.model.continuation_clearance(
-                p, np.asarray(obs.state.vel_ned_m_s, dtype=np.float64), d, check, obs.t_s, speed,
-                self.continuation_fan(axis), pieces.min(axis=1) > self.feas.horizon_margin_m)
+            cont = self.model.continuation_clearance(p, v0, d, check, obs.t_s, speed, self.continuation_fan(axis),
+                                                     pieces.min(axis=1) > self.feas.horizon_margin_m)
             pieces = np.concatenate([pieces, cont[:, None]], axis=1)
         clear = pieces.min(axis=1)
         goal = np.array([max(obs.goal_x_m, p[0] + float(length.max())), 0.0, -obs.hold_alt_m])

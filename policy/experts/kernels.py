@@ -3,8 +3,9 @@
 The same geometry as the numpy formulation in :mod:`policy.experts.common` (kept there as the
 reference the tests compare against), as single-threaded loops over (path piece, nearby
 obstacle) that write a per-piece minimum into a caller-owned array: no (pieces × obstacles × 3)
-temporaries. Each kernel takes the obstacles the caller's broad phase kept and *lowers*
-``out`` in place, so the groups (spheres, trunks, dynamic spheres) chain into one array.
+temporaries. The static kernels find each piece's nearby obstacles themselves (binary search
+on the x-sorted arrays, then a box test); :func:`dynamic_min` takes the moving spheres the
+caller's broad phase kept. Each *lowers* ``out`` in place, so the groups chain into one array.
 """
 from __future__ import annotations
 
@@ -19,12 +20,12 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @njit(**_JIT)
-def spheres_min(a: np.ndarray, b: np.ndarray, c: np.ndarray, r: np.ndarray, r_max: float, pad: float,
-                out: np.ndarray) -> None:
+def spheres_min(a: np.ndarray, b: np.ndarray, xs: np.ndarray, c: np.ndarray, r: np.ndarray, r_max: float,
+                pad: float, out: np.ndarray) -> None:
     """out[m] = min(out[m], min_n |piece a[m]→b[m], c[n]| − r[n]) over the spheres (N, 3), sorted by
-    x, whose surface comes within ``pad`` of the piece's box; farther ones could only give a
-    clearance above ``pad`` (so the result is exact below ``pad`` and ≥ ``pad`` above it)."""
-    xs = c[:, 0].copy()
+    x (``xs`` = their x, for the binary search), whose surface comes within ``pad`` of the
+    piece's box; farther ones could only give a clearance above ``pad`` (so the result is exact
+    below ``pad`` and ≥ ``pad`` above it)."""
     for m in range(a.shape[0]):
         ax, ay, az = a[m, 0], a[m, 1], a[m, 2]
         gx, gy, gz = b[m, 0] - ax, b[m, 1] - ay, b[m, 2] - az
@@ -52,13 +53,12 @@ def spheres_min(a: np.ndarray, b: np.ndarray, c: np.ndarray, r: np.ndarray, r_ma
 
 
 @njit(**_JIT)
-def cylinders_min(a: np.ndarray, b: np.ndarray, cxy: np.ndarray, r: np.ndarray, h: np.ndarray,
+def cylinders_min(a: np.ndarray, b: np.ndarray, xs: np.ndarray, cxy: np.ndarray, r: np.ndarray, h: np.ndarray,
                   r_max: float, pad: float, out: np.ndarray) -> None:
     """Vertical trunks (centre xy (N, 2) sorted by x, radius, height m): the horizontal
     piece-to-axis distance minus the radius; a piece entirely above a trunk's top clears it by
     the hypotenuse of that distance (floored at 0) and the height difference. Pieces are NED
     (altitude = −z). Trunks farther than ``pad`` from the piece's box are skipped (as spheres_min)."""
-    xs = cxy[:, 0].copy()
     for m in range(a.shape[0]):
         ax, ay = a[m, 0], a[m, 1]
         gx, gy = b[m, 0] - ax, b[m, 1] - ay
@@ -125,11 +125,6 @@ def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, table: np.ndarray, k0: i
 
 
 @njit(**_JIT)
-def _near_range(sorted_x: np.ndarray, lo: float, hi: float) -> tuple[int, int]:
-    return np.searchsorted(sorted_x, lo), np.searchsorted(sorted_x, hi)
-
-
-@njit(**_JIT)
 def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float,
                   delay_s: float, tau_s: float, segment: bool,
                   sx: np.ndarray, sc: np.ndarray, sr: np.ndarray, sr_max: float,
@@ -138,13 +133,12 @@ def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarr
                   tau_out: np.ndarray, pos_out: np.ndarray, out: np.ndarray) -> None:
     """The whole static check of :meth:`ObstacleModel.piece_clearance` in one pass: each
     candidate's predicted path (starts ``p`` (C, 3), velocities ``v0`` (C, 3), unit directions
-    ``d``, lengths; ``segment``: the chord, else the delayed first-order response), the same
-    broad phase (obstacles in the paths' box plus ``pad``, then per piece), spheres and trunks, minus the vehicle
-    radius, then the course walls (``bounds`` = y_min, y_max, alt_min, alt_max) when
-    ``use_bounds``. Writes times (C, J+1), positions (C, J+1, 3) and piece clearances (C, J)."""
+    ``d``, lengths; ``segment``: the chord, else the delayed first-order response), a
+    broad phase (obstacles within ``pad`` of each piece's box: exact below ``pad``), spheres and
+    trunks, minus the vehicle radius, then the course walls (``bounds`` = y_min, y_max, alt_min,
+    alt_max) when ``use_bounds``. Writes times (C, J+1), positions (C, J+1, 3) and piece
+    clearances (C, J)."""
     C, J1 = tau_out.shape
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
     for c in range(C):
         ux, uy, uz = speed * d[c, 0], speed * d[c, 1], speed * d[c, 2]
         for j in range(J1):
@@ -160,33 +154,14 @@ def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarr
                 py = p[c, 1] + e * v0[c, 1] + s * uy + (v0[c, 1] - uy) * k
                 pz = p[c, 2] + e * v0[c, 2] + s * uz + (v0[c, 2] - uz) * k
             pos_out[c, j, 0], pos_out[c, j, 1], pos_out[c, j, 2] = px, py, pz
-            lo[0], lo[1], lo[2] = min(lo[0], px), min(lo[1], py), min(lo[2], pz)
-            hi[0], hi[1], hi[2] = max(hi[0], px), max(hi[1], py), max(hi[2], pz)
     a = np.ascontiguousarray(pos_out[:, :-1]).reshape(-1, 3)
     b = np.ascontiguousarray(pos_out[:, 1:]).reshape(-1, 3)
     flat = out.reshape(-1)
     flat[:] = np.inf
     if len(sr):
-        i0, i1 = _near_range(sx, lo[0] - pad - sr_max, hi[0] + pad + sr_max)
-        keep = np.zeros(i1 - i0, dtype=np.bool_)
-        for i in range(i0, i1):
-            r = sr[i]
-            keep[i - i0] = (sc[i, 0] > lo[0] - pad - r and sc[i, 0] < hi[0] + pad + r
-                            and sc[i, 1] > lo[1] - pad - r and sc[i, 1] < hi[1] + pad + r
-                            and sc[i, 2] > lo[2] - pad - r and sc[i, 2] < hi[2] + pad + r)
-        idx = np.flatnonzero(keep) + i0
-        if len(idx):
-            spheres_min(a, b, sc[idx], sr[idx], sr_max, pad, flat)
+        spheres_min(a, b, sx, sc, sr, sr_max, pad, flat)
     if len(cr):
-        i0, i1 = _near_range(cx, lo[0] - pad - cr_max, hi[0] + pad + cr_max)
-        keep = np.zeros(i1 - i0, dtype=np.bool_)
-        for i in range(i0, i1):
-            r = cr[i]
-            keep[i - i0] = (cxy[i, 0] > lo[0] - pad - r and cxy[i, 0] < hi[0] + pad + r
-                            and cxy[i, 1] > lo[1] - pad - r and cxy[i, 1] < hi[1] + pad + r)
-        idx = np.flatnonzero(keep) + i0
-        if len(idx):
-            cylinders_min(a, b, cxy[idx], cr[idx], ch[idx], cr_max, pad, flat)
+        cylinders_min(a, b, cx, cxy, cr, ch, cr_max, pad, flat)
     for c in range(C):
         for j in range(J1 - 1):
             v = out[c, j] - vehicle_radius
