@@ -130,6 +130,13 @@ def frame_axes(axis_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return (np.array([x, y, z]), np.array([lx, ly, 0.0]), np.array([-z * ly, z * lx, x * ly - y * lx]))
 
 
+COURSE_AXIS = np.array([1.0, 0.0, 0.0])  # the sampling axis of axis="course" (read-only, shared)
+COURSE_AXIS.flags.writeable = False
+COURSE_FRAME = frame_axes(COURSE_AXIS)
+for _a in COURSE_FRAME:
+    _a.flags.writeable = False
+
+
 def _pieces_point_dist(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Distance (M, N) from points ``c`` (N, k) to line pieces ``a -> b`` ((M, k) each), by two
     matrix products (no (M, N, k) temporaries)."""
@@ -171,22 +178,23 @@ class ObstacleModel:
         self.sc, self.sx, self.cxy, self.cx = (np.ascontiguousarray(x, dtype=np.float64)
                                                for x in (self.sc, self.sx, self.cxy, self.cx))
         self.sr, self.cr, self.ch = (np.ascontiguousarray(x, dtype=np.float64) for x in (self.sr, self.cr, self.ch))
-        self._lattice: dict[int, np.ndarray] = {}
+        self._lat = np.zeros((0, len(self.dr), 3))
 
     @property
     def forest(self) -> bool:
         return len(self.cr) > 0 and len(self.sr) + len(self.dr) == 0
 
     # ------------------------------------------------------------------ dynamic prediction
-    def _dyn_at_lattice(self, k: int) -> np.ndarray:
-        c = self._lattice.get(k)
-        if c is None:
-            if len(self._lattice) > 256:
-                for old in sorted(self._lattice)[:128]:
-                    del self._lattice[old]
-            c = self.scene.obstacles_at(k * self.cfg.dyn_dt_s).sphere_centers_ned_m[self.n_static:]
-            self._lattice[k] = c
-        return c
+    def ensure_lattice(self, rows: int) -> np.ndarray:
+        """The dynamic sphere centres (K >= rows, N, 3) at lattice steps 0 .. K−1 (``dyn_dt_s``
+        apart), from ``scene.obstacles_at``; grown in chunks as the flight goes on, never recomputed."""
+        have = len(self._lat)
+        if rows > have:
+            k = np.arange(have, max(rows, 2 * have, 64))
+            new = np.stack([self.scene.obstacles_at(i * self.cfg.dyn_dt_s).sphere_centers_ned_m[self.n_static:]
+                            for i in k.tolist()])
+            self._lat = np.ascontiguousarray(np.concatenate([self._lat, new]), dtype=np.float64)
+        return self._lat
 
     def dynamic_centers(self, t_s: np.ndarray, subset: np.ndarray | None = None) -> np.ndarray:
         """Dynamic sphere centres (..., N, 3) at times ``t_s`` (any shape): ``scene.obstacles_at``
@@ -207,7 +215,9 @@ class ObstacleModel:
         that bracket [t0, t1] (the last one past t1, for interpolation)."""
         dt = self.cfg.dyn_dt_s
         k0, k1 = math.floor(t0_s / dt + 1e-9), math.floor(t1_s / dt + 1e-9)
-        return k0, np.stack([self._dyn_at_lattice(i) for i in range(k0, k1 + 2)])
+        if k0 < 0:
+            raise ValueError(f"dynamic obstacles are predicted from t = 0 on, asked for t = {t0_s} s")
+        return k0, self.ensure_lattice(k1 + 2)[k0:k1 + 2]
 
     # ------------------------------------------------------------------ the swept-path test
     def predicted_path(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
@@ -338,7 +348,7 @@ class ObstacleModel:
         if self.compiled:
             out = np.full((len(pos), pos.shape[1] - 1), np.inf)
             kernels.dynamic_min(np.ascontiguousarray(pos), np.ascontiguousarray(t_abs / self.cfg.dyn_dt_s),
-                                np.ascontiguousarray(table[:, near]), k0, r[near], out)
+                                self._lat, r, near, out)
             return out
         cen, r = self._interpolate(k0, table[:, near], t_abs), r[near]  # (C, J+1, N, 3)
         e = pos[:, :-1, None, :] - cen[:, :-1]  # (C, J, N, 3) relative at interval start
@@ -409,6 +419,23 @@ def relax_horizon_and_select(pieces: np.ndarray, score: np.ndarray, score_of, cf
     return (*relax_and_select(clear, score_of(clear), cfg), k)
 
 
+def decision_params(feas: FeasibilityConfig, score: ScoreConfig, has_course: bool) -> np.ndarray:
+    """The scalar settings of :func:`kernels.decide`, packed at its ``P_*`` indices."""
+    K = kernels
+    prm = np.zeros(K.N_PARAMS)
+    for i, v in ((K.P_DELAY, feas.response_delay_s), (K.P_TAU, feas.response_tau_s),
+                 (K.P_SEGMENT, feas.path_model == "segment"), (K.P_PAD, _BROAD_PAD_M), (K.P_VR, feas.vehicle_radius_m),
+                 (K.P_BOUNDS, feas.include_bounds and has_course), (K.P_LOOK_MIN, feas.lookahead_min_m),
+                 (K.P_LOOK_TIME, feas.lookahead_time_s), (K.P_LOOK_MAX, feas.lookahead_max_m), (K.P_DYN_DT, feas.dyn_dt_s),
+                 (K.P_W_GOAL, score.w_goal), (K.P_W_SAFETY, score.w_safety), (K.P_W_X, score.w_x_offset),
+                 (K.P_W_Y, score.w_y_offset), (K.P_SAFETY_NORM, score.safety_norm_m), (K.P_LAT_NORM, score.lateral_norm_m),
+                 (K.P_VERT_NORM, score.vertical_norm_m), (K.P_TURN, score.turn_factor), (K.P_D_SAFETY, feas.d_safety_m),
+                 (K.P_RELAX_STEP, feas.relax_step_m), (K.P_MAX_RELAX, feas.max_relax_steps),
+                 (K.P_RELAX_HORIZON, feas.relax_horizon), (K.P_HORIZON_MARGIN, feas.horizon_margin_m)):
+        prm[i] = float(v)
+    return prm
+
+
 @dataclass
 class Evaluation:
     """One planning decision, kept on the expert as ``last`` for tests, plots and debugging."""
@@ -446,6 +473,11 @@ class CandidateExpert:
     def vertical_allowed(self) -> bool:
         return True
 
+    def coinciding(self) -> np.ndarray | None:
+        """For :meth:`waypoints`' candidates: the index of the first one that is always the same
+        waypoint as each (``evaluate``'s ``first``), or None when none coincide."""
+        return None
+
     # shared ----------------------------------------------------------------------
     def reset(self, scene: Any, v_set_m_s: float) -> None:
         if not v_set_m_s > 0:
@@ -453,35 +485,46 @@ class CandidateExpert:
         self.model = ObstacleModel(scene, self.feas)
         self.v_set_m_s = float(v_set_m_s)
         self.last = None
+        self._prm = decision_params(self.feas, self.score_cfg, self.model.course is not None)
+        self._first: np.ndarray | None = None  # subclasses: self.coinciding() once their waypoints are set
 
     def sampling_axis(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
         if self.axis_mode == "velocity":
             v = np.asarray(vel_ned_m_s, dtype=np.float64)
             if np.linalg.norm(v[:2]) > 1.0:
                 return v / np.linalg.norm(v)
-        return np.array([1.0, 0.0, 0.0])
+        return COURSE_AXIS
 
     def commanded_speed(self, obs: Observation) -> float:
         return min(self.v_set_m_s, 1.0 + self.launch_accel_m_s2 * obs.nav_t_s)
 
-    def evaluate(self, obs: Observation, waypoints_ned_m: np.ndarray) -> Evaluation:
-        """Clearance and score of arbitrary waypoints from the observed state."""
+    def evaluate(self, obs: Observation, waypoints_ned_m: np.ndarray, first: np.ndarray | None = None) -> Evaluation:
+        """Clearance and score of arbitrary waypoints from the observed state. With the compiled
+        kernels (and no dead-end check) the choice among them is made too (``index >= 0``):
+        :func:`kernels.decide`, the same rules as :meth:`select` in one call, which checks only
+        the candidates c with ``first[c] == c`` and copies the others from ``first[c]`` (for
+        waypoints known to coincide; default: every candidate is checked)."""
         if self.model is None:
             raise RuntimeError(f"{self.name}: reset(scene, v_set) must be called before act/evaluate")
         p = np.asarray(obs.state.pos_ned_m, dtype=np.float64)
+        v0 = np.asarray(obs.state.vel_ned_m_s, dtype=np.float64)
         wp = np.asarray(waypoints_ned_m, dtype=np.float64).reshape(-1, 3)
+        return self._evaluate(obs, p, v0, self.sampling_axis(v0), wp, first)
+
+    def _evaluate(self, obs: Observation, p: np.ndarray, v0: np.ndarray, axis: np.ndarray, wp: np.ndarray,
+                  first: np.ndarray | None) -> Evaluation:
+        speed = max(self.commanded_speed(obs), self.feas_speed_floor())
+        if self.model.compiled and self.feas.continuation_steps == 0:
+            return self._decide(obs, p, v0, wp, speed, axis, np.arange(len(wp)) if first is None else first)
         seg = wp - p
         length = np.sqrt(np.einsum("ck,ck->c", seg, seg))
         d = seg / np.maximum(length, 1e-9)[:, None]
-        speed = max(self.commanded_speed(obs), self.feas_speed_floor())
         check = length
         if self.feas.lookahead_min_m > 0 or self.feas.lookahead_time_s > 0:
             check = np.maximum(length, max(self.feas.lookahead_min_m, self.feas.lookahead_time_s * speed))
         if math.isfinite(self.feas.lookahead_max_m):
             check = np.minimum(check, self.feas.lookahead_max_m)
-        v0 = np.asarray(obs.state.vel_ned_m_s, dtype=np.float64)
         pieces = self.model.piece_clearance(p, v0, d, check, obs.t_s, speed)
-        axis = self.sampling_axis(v0)
         if self.feas.continuation_steps > 0:
             cont = self.model.continuation_clearance(p, v0, d, check, obs.t_s, speed, self.continuation_fan(axis),
                                                      pieces.min(axis=1) > self.feas.horizon_margin_m)
@@ -494,8 +537,21 @@ class CandidateExpert:
         return Evaluation(wp, clear, rescore(clear), piece_clearance_m=pieces, horizon_pieces=pieces.shape[1],
                           rescore=rescore)
 
+    def _decide(self, obs: Observation, p: np.ndarray, v0: np.ndarray, wp: np.ndarray, speed: float,
+                axis: np.ndarray, first: np.ndarray) -> Evaluation:
+        m = self.model
+        while True:
+            d, pieces, clear, score, i, margin, k, h, rows = kernels.decide(
+                p, v0, wp, first, speed, obs.t_s, obs.goal_x_m, obs.hold_alt_m, axis, self._prm, self.feas.path_samples,
+                m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr)
+            if i >= 0:
+                return Evaluation(wp, clear, score, i, margin, k, pieces, h)
+            m.ensure_lattice(rows)  # the paths reach past the dynamic-obstacle lattice
+
     def select(self, ev: Evaluation) -> None:
         """Fill ``ev.index``/``margin_m``/``relax_steps``/``horizon_pieces`` (see FeasibilityConfig)."""
+        if ev.index >= 0:  # chosen already (kernels.decide)
+            return
         if not self.feas.relax_horizon or ev.piece_clearance_m is None or ev.rescore is None:
             ev.index, ev.margin_m, ev.relax_steps = relax_and_select(ev.clearance_m, ev.score, self.feas)
             return
@@ -517,22 +573,23 @@ class CandidateExpert:
 
     def act(self, obs: Observation) -> Command:
         t0 = time.perf_counter()
-        p = np.asarray(obs.state.pos_ned_m, dtype=np.float64)
-        axes = frame_axes(self.sampling_axis(np.asarray(obs.state.vel_ned_m_s)))
-        ev = self.evaluate(obs, self.waypoints(p, axes))
+        p = np.array(obs.state.pos_ned_m, dtype=np.float64)
+        v0 = np.array(obs.state.vel_ned_m_s, dtype=np.float64)
+        axis = self.sampling_axis(v0)
+        axes = COURSE_FRAME if axis is COURSE_AXIS else frame_axes(axis)
+        ev = self._evaluate(obs, p, v0, axis, self.waypoints(p, axes), self._first)
         self.select(ev)
         self.last = ev
-        d = ev.waypoints_ned_m[ev.index] - p
-        d = d / max(math.sqrt(float(d @ d)), 1e-9)
+        dx, dy, dz = (ev.waypoints_ned_m[ev.index] - p).tolist()
+        n = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
         speed = self.commanded_speed(obs)
         if self.feas.trapped_speed_factor < 1.0 and ev.clearance_m[ev.index] <= self.feas.trapped_margin_m:
             speed *= self.feas.trapped_speed_factor
-        v = speed * d
         if not self.vertical_allowed():  # xy-only: fly the horizontal direction, hold the course altitude
-            h = d[:2] / max(math.hypot(d[0], d[1]), 1e-9) * speed
-            return Command((float(h[0]), float(h[1]), math.nan), hold_alt_m=obs.hold_alt_m,
+            h = speed / max(math.hypot(dx / n, dy / n), 1e-9)
+            return Command((dx / n * h, dy / n * h, math.nan), hold_alt_m=obs.hold_alt_m,
                            plan_time_s=time.perf_counter() - t0)
-        return Command((float(v[0]), float(v[1]), float(v[2])), plan_time_s=time.perf_counter() - t0)
+        return Command((speed * (dx / n), speed * (dy / n), speed * (dz / n)), plan_time_s=time.perf_counter() - t0)
 
 
 class StraightLine:

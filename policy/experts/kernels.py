@@ -5,7 +5,10 @@ reference the tests compare against), as single-threaded loops over (path piece,
 obstacle) that write a per-piece minimum into a caller-owned array: no (pieces × obstacles × 3)
 temporaries. The static kernels find each piece's nearby obstacles themselves (binary search
 on the x-sorted arrays, then a box test); :func:`dynamic_min` takes the moving spheres the
-caller's broad phase kept. Each *lowers* ``out`` in place, so the groups chain into one array.
+caller's broad phase (:func:`dynamic_near`) kept. Each *lowers* ``out`` in place, so the groups
+chain into one array. :func:`decide` is a whole planning decision in one call (paths, clearance,
+score, margin and horizon relaxation), so the fixed per-decision cost of the Python around it is
+a few microseconds, not a hundred: the experts' planning time scales with their candidates.
 """
 from __future__ import annotations
 
@@ -14,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["static_pieces", "spheres_min", "cylinders_min", "dynamic_min"]
+__all__ = ["static_pieces", "spheres_min", "cylinders_min", "dynamic_near", "dynamic_min", "decide", "N_PARAMS"]
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -88,56 +91,78 @@ def cylinders_min(a: np.ndarray, b: np.ndarray, xs: np.ndarray, cxy: np.ndarray,
 
 
 @njit(**_JIT)
-def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, table: np.ndarray, k0: int, r: np.ndarray,
+def dynamic_near(lat: np.ndarray, k_lo: int, k_hi: int, r: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                 pad: float) -> np.ndarray:
+    """Indices of the moving spheres whose centre, over lattice steps k_lo .. k_hi (inclusive;
+    ``lat`` (K, N, 3) from step 0), comes within ``pad`` + radius of the box [lo, hi]."""
+    N = lat.shape[1]
+    keep = np.empty(N, dtype=np.int64)
+    m = 0
+    for n in range(N):
+        ok = True
+        for ax in range(3):
+            cmin, cmax = np.inf, -np.inf
+            for k in range(k_lo, k_hi + 1):
+                x = lat[k, n, ax]
+                cmin, cmax = min(cmin, x), max(cmax, x)
+            if not (cmax > lo[ax] - pad - r[n] and cmin < hi[ax] + pad + r[n]):
+                ok = False
+                break
+        if ok:
+            keep[m] = n
+            m += 1
+    return keep[:m]
+
+
+@njit(**_JIT)
+def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: np.ndarray, near: np.ndarray,
                 out: np.ndarray) -> None:
-    """Moving spheres against each candidate's predicted flight.
+    """Moving spheres ``near`` against each candidate's predicted flight.
 
     pos (C, J+1, 3): vehicle samples; lattice_x (C, J+1): their times in lattice steps;
-    table (K, N, 3): obstacle centres at lattice steps k0 .. k0+K−1 (linearly interpolated in
+    lat (K, N, 3): obstacle centres at lattice steps 0 .. K−1 (linearly interpolated in
     between); out (C, J). Between two samples both the vehicle and the obstacle move linearly,
-    so the closest approach in an interval is the distance of the relative segment to 0 (exact)."""
+    so the closest approach in an interval is the distance of the relative segment to 0 (exact).
+    A sphere's centres at a candidate's sample times are reused for the next candidate when its
+    times are the same (SPS: every waypoint is on one sphere, so every path has the same times)."""
     C, J1 = lattice_x.shape
-    N = table.shape[1]
-    for ci in range(C):
-        for j in range(J1 - 1):
-            x0, x1 = lattice_x[ci, j], lattice_x[ci, j + 1]
-            i0, i1 = int(math.floor(x0 + 1e-9)), int(math.floor(x1 + 1e-9))
-            f0, f1 = x0 - i0, x1 - i1
-            i0 -= k0
-            i1 -= k0
-            best = out[ci, j]
-            for n in range(N):
-                ex = pos[ci, j, 0] - ((1.0 - f0) * table[i0, n, 0] + f0 * table[i0 + 1, n, 0])
-                ey = pos[ci, j, 1] - ((1.0 - f0) * table[i0, n, 1] + f0 * table[i0 + 1, n, 1])
-                ez = pos[ci, j, 2] - ((1.0 - f0) * table[i0, n, 2] + f0 * table[i0 + 1, n, 2])
-                gx = pos[ci, j + 1, 0] - ((1.0 - f1) * table[i1, n, 0] + f1 * table[i1 + 1, n, 0]) - ex
-                gy = pos[ci, j + 1, 1] - ((1.0 - f1) * table[i1, n, 1] + f1 * table[i1 + 1, n, 1]) - ey
-                gz = pos[ci, j + 1, 2] - ((1.0 - f1) * table[i1, n, 2] + f1 * table[i1 + 1, n, 2]) - ez
+    cen = np.empty((J1, 3))
+    for n in near:
+        rn = r[n]
+        for ci in range(C):
+            same = ci > 0
+            for j in range(J1):
+                if not same or lattice_x[ci, j] != lattice_x[ci - 1, j]:
+                    same = False
+                    break
+            if not same:
+                for j in range(J1):
+                    x = lattice_x[ci, j]
+                    i = int(math.floor(x + 1e-9))
+                    f = x - i
+                    for ax in range(3):
+                        cen[j, ax] = (1.0 - f) * lat[i, n, ax] + f * lat[i + 1, n, ax]
+            for j in range(J1 - 1):
+                ex, ey, ez = pos[ci, j, 0] - cen[j, 0], pos[ci, j, 1] - cen[j, 1], pos[ci, j, 2] - cen[j, 2]
+                gx = pos[ci, j + 1, 0] - cen[j + 1, 0] - ex
+                gy = pos[ci, j + 1, 1] - cen[j + 1, 1] - ey
+                gz = pos[ci, j + 1, 2] - cen[j + 1, 2] - ez
                 gg = gx * gx + gy * gy + gz * gz
                 s = 0.0
                 if gg > 1e-24:
                     s = min(max(-(ex * gx + ey * gy + ez * gz) / gg, 0.0), 1.0)
                 qx, qy, qz = ex + s * gx, ey + s * gy, ez + s * gz
-                d = math.sqrt(qx * qx + qy * qy + qz * qz) - r[n]
-                if d < best:
-                    best = d
-            out[ci, j] = best
+                d = math.sqrt(qx * qx + qy * qy + qz * qz) - rn
+                if d < out[ci, j]:
+                    out[ci, j] = d
 
 
 @njit(**_JIT)
-def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float,
-                  delay_s: float, tau_s: float, segment: bool,
-                  sx: np.ndarray, sc: np.ndarray, sr: np.ndarray, sr_max: float,
-                  cx: np.ndarray, cxy: np.ndarray, cr: np.ndarray, ch: np.ndarray, cr_max: float,
-                  pad: float, vehicle_radius: float, bounds: np.ndarray, use_bounds: bool,
-                  tau_out: np.ndarray, pos_out: np.ndarray, out: np.ndarray) -> None:
-    """The whole static check of :meth:`ObstacleModel.piece_clearance` in one pass: each
-    candidate's predicted path (starts ``p`` (C, 3), velocities ``v0`` (C, 3), unit directions
-    ``d``, lengths; ``segment``: the chord, else the delayed first-order response), a
-    broad phase (obstacles within ``pad`` of each piece's box: exact below ``pad``), spheres and
-    trunks, minus the vehicle radius, then the course walls (``bounds`` = y_min, y_max, alt_min,
-    alt_max) when ``use_bounds``. Writes times (C, J+1), positions (C, J+1, 3) and piece
-    clearances (C, J)."""
+def _paths(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float, delay_s: float,
+           tau_s: float, segment: bool, tau_out: np.ndarray, pos_out: np.ndarray) -> None:
+    """Each candidate's predicted path: times (C, J+1) and positions (C, J+1, 3) from starts
+    ``p`` and velocities ``v0`` (C, 3) along unit ``d`` over ``length``: the chord when
+    ``segment``, else the delayed first-order velocity response (ObstacleModel.predicted_path)."""
     C, J1 = tau_out.shape
     for c in range(C):
         ux, uy, uz = speed * d[c, 0], speed * d[c, 1], speed * d[c, 2]
@@ -154,20 +179,181 @@ def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarr
                 py = p[c, 1] + e * v0[c, 1] + s * uy + (v0[c, 1] - uy) * k
                 pz = p[c, 2] + e * v0[c, 2] + s * uz + (v0[c, 2] - uz) * k
             pos_out[c, j, 0], pos_out[c, j, 1], pos_out[c, j, 2] = px, py, pz
-    a = np.ascontiguousarray(pos_out[:, :-1]).reshape(-1, 3)
-    b = np.ascontiguousarray(pos_out[:, 1:]).reshape(-1, 3)
+
+
+@njit(**_JIT)
+def _static_raw(pos: np.ndarray, sx: np.ndarray, sc: np.ndarray, sr: np.ndarray, sr_max: float, cx: np.ndarray,
+                cxy: np.ndarray, cr: np.ndarray, ch: np.ndarray, cr_max: float, pad: float, out: np.ndarray) -> None:
+    """out (C, J) = the pieces' distance to the nearest static sphere or trunk surface (+inf if none)."""
+    a = np.ascontiguousarray(pos[:, :-1]).reshape(-1, 3)
+    b = np.ascontiguousarray(pos[:, 1:]).reshape(-1, 3)
     flat = out.reshape(-1)
     flat[:] = np.inf
     if len(sr):
         spheres_min(a, b, sx, sc, sr, sr_max, pad, flat)
     if len(cr):
         cylinders_min(a, b, cx, cxy, cr, ch, cr_max, pad, flat)
+
+
+@njit(**_JIT)
+def _finish(pos: np.ndarray, vehicle_radius: float, bounds: np.ndarray, use_bounds: bool, out: np.ndarray) -> None:
+    """Subtract the vehicle radius and lower each piece to its ends' clearance from the course
+    walls (``bounds`` = y_min, y_max, alt_min, alt_max) when ``use_bounds``."""
+    C, J = out.shape
     for c in range(C):
-        for j in range(J1 - 1):
+        for j in range(J):
             v = out[c, j] - vehicle_radius
             if use_bounds:
                 for q in (j, j + 1):
-                    y, alt = pos_out[c, q, 1], -pos_out[c, q, 2]
+                    y, alt = pos[c, q, 1], -pos[c, q, 2]
                     m = min(min(y - bounds[0], bounds[1] - y), min(alt - bounds[2], bounds[3] - alt)) - vehicle_radius
                     v = min(v, m)
             out[c, j] = v
+
+
+@njit(**_JIT)
+def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float,
+                  delay_s: float, tau_s: float, segment: bool,
+                  sx: np.ndarray, sc: np.ndarray, sr: np.ndarray, sr_max: float,
+                  cx: np.ndarray, cxy: np.ndarray, cr: np.ndarray, ch: np.ndarray, cr_max: float,
+                  pad: float, vehicle_radius: float, bounds: np.ndarray, use_bounds: bool,
+                  tau_out: np.ndarray, pos_out: np.ndarray, out: np.ndarray) -> None:
+    """The whole static check of :meth:`ObstacleModel.piece_clearance` in one pass: each
+    candidate's predicted path (:func:`_paths`), a broad phase (obstacles within ``pad`` of each
+    piece's box: exact below ``pad``), spheres and trunks, minus the vehicle radius, then the
+    course walls. Writes times (C, J+1), positions (C, J+1, 3) and piece clearances (C, J)."""
+    _paths(p, v0, d, length, speed, delay_s, tau_s, segment, tau_out, pos_out)
+    _static_raw(pos_out, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, pad, out)
+    _finish(pos_out, vehicle_radius, bounds, use_bounds, out)
+
+
+# decide()'s scalar parameters: one float64 array per expert, packed by common.decision_params
+(P_DELAY, P_TAU, P_SEGMENT, P_PAD, P_VR, P_BOUNDS, P_LOOK_MIN, P_LOOK_TIME, P_LOOK_MAX, P_DYN_DT,
+ P_W_GOAL, P_W_SAFETY, P_W_X, P_W_Y, P_SAFETY_NORM, P_LAT_NORM, P_VERT_NORM, P_TURN,
+ P_D_SAFETY, P_RELAX_STEP, P_MAX_RELAX, P_RELAX_HORIZON, P_HORIZON_MARGIN) = range(23)
+N_PARAMS = 23
+
+
+@njit(**_JIT)
+def _score(p: np.ndarray, d: np.ndarray, length: np.ndarray, clear: np.ndarray, axis: np.ndarray,
+           goal: np.ndarray, course_alt: float, prm: np.ndarray, out: np.ndarray) -> None:
+    """common.score_candidates, candidate by candidate."""
+    gx, gy, gz = goal[0] - p[0], goal[1] - p[1], goal[2] - p[2]
+    gn = max(math.sqrt(gx * gx + gy * gy + gz * gz), 1e-9)
+    gx, gy, gz = gx / gn, gy / gn, gz / gn
+    cos_eps = math.cos(1e-6)
+    for c in range(len(clear)):
+        s_goal = 0.5 * (1.0 + (d[c, 0] * gx + d[c, 1] * gy + d[c, 2] * gz))
+        s_safety = min(max(clear[c] / prm[P_SAFETY_NORM], 0.0), 1.0)
+        x_off = abs(p[1] + d[c, 1] * length[c]) / prm[P_LAT_NORM]
+        y_off = abs(-(p[2] + d[c, 2] * length[c]) - course_alt) / prm[P_VERT_NORM]
+        turning = d[c, 0] * axis[0] + d[c, 1] * axis[1] + d[c, 2] * axis[2] < cos_eps
+        kappa = prm[P_TURN] if turning else 1.0
+        out[c] = (prm[P_W_GOAL] * s_goal + prm[P_W_SAFETY] * s_safety + prm[P_W_X] * (1.0 - x_off)
+                  - prm[P_W_Y] * kappa * y_off)
+
+
+@njit(**_JIT)
+def _relax_select(clear: np.ndarray, score: np.ndarray, prm: np.ndarray) -> tuple[int, float, int]:
+    """common.relax_and_select."""
+    d_safety, step, max_steps = prm[P_D_SAFETY], prm[P_RELAX_STEP], int(prm[P_MAX_RELAX])
+    best = clear.max()
+    k = 0 if best > d_safety else int(math.floor((d_safety - best) / step))
+    k = max(k - 1, 0)
+    while k <= max_steps:
+        margin = d_safety - k * step
+        bi, bs = -1, -np.inf
+        for c in range(len(clear)):
+            if clear[c] > margin and (bi < 0 or score[c] > bs):
+                bi, bs = c, score[c]
+        if bi >= 0:
+            return bi, margin, k
+        k += 1
+    return int(np.argmax(clear)), d_safety - max_steps * step, max_steps
+
+
+@njit(**_JIT)
+def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, speed: float, t_s: float, goal_x: float,
+           course_alt: float, axis: np.ndarray, prm: np.ndarray, J: int,
+           sx: np.ndarray, sc: np.ndarray, sr: np.ndarray, sr_max: float,
+           cx: np.ndarray, cxy: np.ndarray, cr: np.ndarray, ch: np.ndarray, cr_max: float, bounds: np.ndarray,
+           lat: np.ndarray, dr: np.ndarray):
+    """One planning decision of CandidateExpert (``evaluate`` then ``select``) for waypoints
+    ``wp`` (C, 3) from position ``p`` and velocity ``v0``; ``first[c]`` is the index of the first
+    candidate known to be the same waypoint as c (or c): only those paths are checked. Returns (unit directions (C, 3), piece
+    clearances (C, J), whole-path clearances (C,), scores (C,), index, margin, relaxation steps,
+    horizon pieces, lattice rows needed). When the dynamic lattice ``lat`` (K, N, 3; from step
+    0) is too short for the paths the last value is the K needed and nothing else is valid
+    (index −1): the caller extends it and calls again."""
+    C = wp.shape[0]
+    d, length, check = np.empty((C, 3)), np.empty(C), np.empty(C)
+    look = max(prm[P_LOOK_MIN], prm[P_LOOK_TIME] * speed)
+    for c in range(C):
+        sx_, sy_, sz_ = wp[c, 0] - p[0], wp[c, 1] - p[1], wp[c, 2] - p[2]
+        L = math.sqrt(sx_ * sx_ + sy_ * sy_ + sz_ * sz_)
+        n = max(L, 1e-9)
+        d[c, 0], d[c, 1], d[c, 2] = sx_ / n, sy_ / n, sz_ / n
+        length[c] = L
+        ch_ = max(L, look) if look > 0 else L
+        check[c] = min(ch_, prm[P_LOOK_MAX])
+    pspeed = max(speed, 0.5)
+    U = 0
+    for c in range(C):
+        U += first[c] == c
+    uniq = np.empty(U, dtype=np.int64)
+    u = 0
+    for c in range(C):
+        if first[c] == c:
+            uniq[u] = c
+            u += 1
+    pp, vv, du, cu = np.empty((U, 3)), np.empty((U, 3)), np.empty((U, 3)), np.empty(U)
+    for u in range(U):
+        pp[u], vv[u], du[u], cu[u] = p, v0, d[uniq[u]], check[uniq[u]]
+    tau, pos, pu = np.empty((U, J + 1)), np.empty((U, J + 1, 3)), np.empty((U, J))
+    _paths(pp, vv, du, cu, pspeed, prm[P_DELAY], prm[P_TAU], prm[P_SEGMENT] > 0, tau, pos)
+    pad = prm[P_PAD]
+    _static_raw(pos, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, pad, pu)
+    if len(dr):
+        lx = np.empty((U, J + 1))
+        for u in range(U):
+            for j in range(J + 1):
+                lx[u, j] = (t_s + tau[u, j]) / prm[P_DYN_DT]
+        k_lo, k_hi = int(math.floor(lx.min() + 1e-9)), int(math.floor(lx.max() + 1e-9))
+        if lat.shape[0] < k_hi + 2:
+            return d, pu, length, length, -1, 0.0, 0, 0, k_hi + 2
+        flat = pos.reshape(-1, 3)
+        lo, hi = np.empty(3), np.empty(3)
+        for ax in range(3):
+            lo[ax], hi[ax] = flat[:, ax].min(), flat[:, ax].max()
+        near = dynamic_near(lat, k_lo, k_hi + 1, dr, lo, hi, pad)
+        if len(near):
+            dynamic_min(pos, lx, lat, dr, near, pu)
+    _finish(pos, prm[P_VR], bounds, prm[P_BOUNDS] > 0, pu)
+    pieces = np.empty((C, J))
+    row = np.empty(C, dtype=np.int64)
+    for u in range(U):
+        row[uniq[u]] = u
+    for c in range(C):
+        pieces[c] = pu[row[first[c]]]
+    clear = np.empty(C)
+    for c in range(C):
+        clear[c] = pieces[c].min()
+    goal = np.array([max(goal_x, p[0] + length.max()), 0.0, -course_alt])
+    score = np.empty(C)
+    _score(p, d, length, clear, axis, goal, course_alt, prm, score)
+    hm = prm[P_HORIZON_MARGIN]
+    if prm[P_RELAX_HORIZON] == 0 or clear.max() > hm:
+        i, margin, k = _relax_select(clear, score, prm)
+        return d, pieces, clear, score, i, margin, k, J, 0
+    cum = pieces.copy()  # horizon relaxation (common.relax_horizon_and_select)
+    for c in range(C):
+        for j in range(1, J):
+            cum[c, j] = min(cum[c, j - 1], cum[c, j])
+    h = J - 1
+    while h > 1 and cum[:, h - 1].max() <= hm:
+        h -= 1
+    short = np.ascontiguousarray(cum[:, h - 1 if h >= 1 else J - 1])
+    rescored = np.empty(C)
+    _score(p, d, length, short, axis, goal, course_alt, prm, rescored)
+    i, margin, k = _relax_select(short, rescored, prm)
+    return d, pieces, clear, score, i, margin, k, h, 0

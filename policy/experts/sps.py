@@ -84,12 +84,15 @@ class SpsExpert(CandidateExpert):
         super().__init__(cfg.feasibility, cfg.score, cfg.axis, cfg.launch_accel_m_s2)
         self.cfg = cfg
         self._phi = self._theta = np.zeros(0)
+        self._wp_axes: tuple | None = None
 
     def reset(self, scene, v_set_m_s: float) -> None:
         super().reset(scene, v_set_m_s)
         self._phi, self._theta = sps_angles(self.cfg, self.model.forest)
         self._local = np.stack([np.cos(self._phi), np.sin(self._phi) * np.cos(self._theta),
                                 np.sin(self._phi) * np.sin(self._theta)], axis=1)
+        self._first = self.coinciding()
+        self._wp_axes: tuple | None = None
 
     @property
     def radius_m(self) -> float:
@@ -99,5 +102,12 @@ class SpsExpert(CandidateExpert):
     def vertical_allowed(self) -> bool:
         return self.cfg.directions == "paper" and not self.model.forest
 
+    def coinciding(self) -> np.ndarray:
+        """φ = 0 is the first sample of every direction: those waypoints are checked once."""
+        loc = self._local
+        return np.array([next(j for j in range(c + 1) if np.array_equal(loc[j], loc[c])) for c in range(len(loc))])
+
     def waypoints(self, p: np.ndarray, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
-        return p + self.radius_m * (self._local @ np.stack(axes))
+        if axes is not self._wp_axes:  # the offsets from p, kept while the sampling frame is the same object
+            self._wp_axes, self._wp_off = axes, self.radius_m * (self._local @ np.stack(axes))
+        return p + self._wp_off
