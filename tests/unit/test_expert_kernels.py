@@ -109,3 +109,40 @@ def test_that_the_dead_end_check_turns_away_from_a_pocket_the_one_step_search_fl
     assert deep.last.piece_clearance_m.shape[1] == plain.last.piece_clearance_m.shape[1] + 1
     assert deep.last.clearance_m[deep.last.index] > margin
     assert abs(deep.last.waypoints_ned_m[deep.last.index][1]) > abs(chosen_plain[1]) + 1.0
+
+
+@pytest.mark.parametrize("spec, expert", [("static:2000017", "sps"), ("mixed:2000018", "sps"), ("mixed:2000018", "grid"),
+                                          ("forest:2000019", "sps")])
+def test_that_the_one_call_decision_chooses_as_the_python_selection_does(spec, expert):
+    """kernels.decide (the compiled path) against evaluate + select on the numpy reference, at
+    states along a course: the same choice, margin, relaxation steps and horizon, including
+    states where every candidate is blocked (the horizon and margin relaxations)."""
+    scene = scene_from_spec(spec)
+    fast, ref = make_policy(expert), make_policy(expert, kernels="numpy")
+    rng = np.random.default_rng(9)
+    relaxed = 0
+    for p in (fast, ref):
+        p.reset(scene, 13.0)
+    for _ in range(40):
+        pos = (rng.uniform(5.0, 50.0), rng.uniform(-6.0, 6.0), -rng.uniform(2.0, 5.0))
+        vel = (rng.uniform(5.0, 13.0), rng.uniform(-2.0, 2.0), 0.0)
+        t_s = rng.uniform(0.0, 15.0)
+        obs = Observation(t_s, t_s, VehicleState(int(t_s * 1e6), pos, vel, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                          13.0, 60.0, 3.0)
+        a, b = fast.act(obs), ref.act(obs)
+        ea, eb = fast.last, ref.last
+        assert (ea.index, ea.relax_steps, ea.horizon_pieces) == (eb.index, eb.relax_steps, eb.horizon_pieces)
+        assert math.isclose(ea.margin_m, eb.margin_m, abs_tol=1e-12)
+        np.testing.assert_allclose(a.vel_ned_m_s, b.vel_ned_m_s, atol=1e-9)
+        near = eb.clearance_m < _EXACT_BELOW_M
+        np.testing.assert_allclose(ea.score[near], eb.score[near], atol=1e-6)
+        relaxed += ea.relax_steps > 0 or ea.horizon_pieces < fast.feas.path_samples
+    assert relaxed >= 3  # the draw reaches the relaxation branches
+
+
+def test_that_the_coinciding_sps_waypoints_are_the_four_straight_ones():
+    sps = make_policy("sps")
+    sps.reset(scene_from_spec("static:2000017"), 13.0)
+    first = sps.coinciding()
+    assert len(first) == 32 and np.count_nonzero(first != np.arange(32)) == 3
+    assert set(first[[0, 8, 16, 24]]) == {0}  # φ = 0 of each direction is the straight waypoint
