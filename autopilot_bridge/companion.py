@@ -4,7 +4,8 @@ One thread, one loop (decision: pymavlink is synchronous and the loop is tiny; t
 subscriber's callback only swaps in the newest frame). Every iteration polls telemetry, advances
 the mission state machine and, when a new frame arrived or ``1/setpoint_rate_hz`` passed, sends
 one SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, velocity xy + altitude hold, yaw 0 = course
-heading) stamped with the frame's simulated time, which is also the lockstep answer.
+heading) stamped with the frame's simulated time, which is also the lockstep answer. The policy
+runs once per frame: a keep-alive resend (no new frame within the period) repeats its command.
 
 Safety (each with a STATUSTEXT and a log line):
 - frame older than ``max_frame_age_s`` on the autopilot's clock, no frame yet, a policy error or a
@@ -14,6 +15,7 @@ Safety (each with a STATUSTEXT and a log line):
 """
 from __future__ import annotations
 
+import collections
 import enum
 import logging
 import math
@@ -52,11 +54,15 @@ class Companion:
         self._phase_t = time.monotonic()
         self._last_send = 0.0
         self._last_frame_seq = -1
+        self._timed_seq = -1
+        self._cmd_seq, self._cmd_vel = -1, (0.0, 0.0)  # the last frame the policy ran on, and its command
         self._pre_offboard_ms = -1
         self._holding_reason: str | None = None
         self._silent = False
         self.decisions = 0
         self.decision_cpu_s = 0.0
+        # per new frame flown: its arrival here -> its setpoint sent (wall s; the last ~5 min at 30 Hz)
+        self.frame_to_setpoint_s: collections.deque[float] = collections.deque(maxlen=10_000)
         self._stop = False
         self.exit_reason = ""
 
@@ -107,13 +113,19 @@ class Companion:
                 self._hold("no perception frame yet")
             elif not fresh:
                 self._hold(f"perception frame {tel.sim_ms - frame.t_us / 1000.0:.0f} ms old")
+            elif frame.seq == self._cmd_seq:  # a keep-alive resend: the same frame's command again
+                vel = self._cmd_vel
             else:
                 v = self._policy_velocity(frame)
                 if v is not None:
                     vel = v
                     self._holding_reason = None
+                self._cmd_seq, self._cmd_vel = frame.seq, vel
         stamp = frame.t_us // 1000 if frame is not None else max(tel.sim_ms, 0)
         self.link.setpoint(stamp, vel[0], vel[1], -self.cfg.course_alt_m)
+        if frame is not None and frame.seq != self._timed_seq and vel != (0.0, 0.0):
+            self._timed_seq = frame.seq
+            self.frame_to_setpoint_s.append(time.perf_counter() - frame.arrival_s)
         self._last_send = now
 
     # ------------------------------------------------------------------ mission

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,11 +28,12 @@ class Frame:
     t_us: int
     depth: np.ndarray  # (3, S, S) float32 in [0, 1]
     bem: np.ndarray  # (3, S, S) float32 in {0, 1}
+    arrival_s: float = float("nan")  # time.perf_counter() when the payload reached this process
 
 
-def to_network(msg: PerceptionFrame) -> Frame:
+def to_network(msg: PerceptionFrame, arrival_s: float = float("nan")) -> Frame:
     depth, bem = msg.network_inputs()
-    return Frame(msg.seq, msg.t_us, depth, bem)
+    return Frame(msg.seq, msg.t_us, depth, bem, arrival_s)
 
 
 class LatestFrame:
@@ -45,8 +47,9 @@ class LatestFrame:
         self._sub = self.session.declare_subscriber(frame_key(vehicle), self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        arrival = time.perf_counter()
         try:
-            frame = to_network(PerceptionFrame.decode(sample.payload.to_bytes()))
+            frame = to_network(PerceptionFrame.decode(sample.payload.to_bytes()), arrival)
         except FrameDecodeError as e:
             self.bad += 1
             log.warning("dropped a bad perception frame: %s", e)

@@ -18,7 +18,9 @@ Rules, one per line:
   makes the next span longer (the sub-frame count adapts to the span); a frame is published
   for the first state at or past each control instant. Sub-frames are capped at
   ``REALTIME_MAX_SUBFRAMES`` per control window (lockstep: the configured 48), so near
-  obstacles the renderer keeps up with the clock and the BEM gets coarser rather than late.
+  obstacles the renderer keeps up with the clock and the BEM gets coarser rather than late;
+  the last span of a window (from the last state rendered ahead to the control instant) is
+  one sub-frame (``final_span_subframes``), so a frame is one render after its state arrives.
 - Lockstep (``lockstep=True``): every state is taken in arrival order (a FIFO), because the
   SITL waits for the companion's answer to each control period's frame; the states in between
   control instants are not rendered (no latency to hide), so each window is rendered from one
@@ -96,6 +98,18 @@ class PerceptionConfig:
     # clock near obstacles (then sub-frames lie farther apart than 3 px, a coarser BEM, instead
     # of frames arriving late; README "Real time and lockstep")
     max_subframes: int = 0
+    # sub-frames per rendered span (from one rendered state to the next). 0 = auto: planned in
+    # lockstep (the training frames); 1 when free-running: every state is one render at most,
+    # so the renderer is never more than one render behind the states, and the frame of a
+    # control instant goes out one render after its state arrived (README "Real time and
+    # lockstep"). -1: always planned (then capped by max_subframes).
+    span_subframes: int = 0
+
+    @property
+    def span_n(self) -> int | None:
+        """The ``n_subframes`` of :meth:`SensorHead.advance` / ``window`` (None: planned)."""
+        n = self.span_subframes or (-1 if self.lockstep else 1)
+        return None if n < 0 else n
 
     @property
     def threads(self) -> int:
@@ -119,6 +133,8 @@ class PerceptionConfig:
             raise ValueError(f"max_subframes must be >= 0 (0: auto), got {self.max_subframes}")
         if self.render_threads < 0:
             raise ValueError(f"render_threads must be >= 0 (0: auto), got {self.render_threads}")
+        if self.span_subframes < -1:
+            raise ValueError(f"span_subframes must be >= -1 (0: auto, -1: planned), got {self.span_subframes}")
         if not 0 < self.frame_rate_hz <= 1000:
             raise ValueError(f"frame rate must be in (0, 1000] Hz, got {self.frame_rate_hz}")
 
@@ -215,6 +231,8 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
          pub: zenoh.Publisher, stop: threading.Event) -> int:
     cam = cfg.camera
     period_us = 1e6 / cfg.frame_rate_hz
+    span_n = cfg.span_n
+    prev_t_us = -1  # the last state received (rendered or not)
     last: VehicleState | None = None
     last_frame_t_us, next_frame_us = -1, math.inf
     last_payload = b""
@@ -231,16 +249,22 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
         if last is None or st.t_us < last.t_us:
             out = head.reset(scene, st)  # first state, or the SITL's clock restarted
         elif st.t_us + 1 >= next_frame_us:  # 1 µs: the SITL's integer clock floors the grid
-            out = head.window(scene, st)
+            out = head.window(scene, st, n_subframes=span_n)
         elif cfg.lockstep:
             # no latency to hide: a window spans control instant to control instant, rendered
             # as the in-process runner renders it (policy.frames)
             continue
-        else:
-            head.advance(scene, st)
-            last = st
+        elif st.t_us + (st.t_us - prev_t_us) + 1 < next_frame_us:
+            # not the last state before the control instant: render it now (the one just before
+            # is left to the window, so the renderer is idle when the control state arrives)
+            if head.due(st):
+                head.advance(scene, st, n_subframes=span_n)
+            last, prev_t_us = st, st.t_us
             continue
-        last = st
+        else:
+            prev_t_us = st.t_us
+            continue
+        last, prev_t_us = st, st.t_us
         last_frame_t_us = st.t_us
         next_frame_us = (math.floor((st.t_us + 1) / period_us) + 1) * period_us
         msg = PerceptionFrame.from_network_input(seq, st.t_us, st.pos_ned_m, st.q_frd_to_ned, out.net_depth,
@@ -279,6 +303,8 @@ def cli(argv: list[str] | None = None) -> int:
                     help="threads rendering sub-frames, same frames for any count (0: 2 in lockstep, else 1)")
     ap.add_argument("--max-subframes", type=int, default=0,
                     help=f"sub-frames per control window at most (0: 48 in lockstep, {REALTIME_MAX_SUBFRAMES} free-running)")
+    ap.add_argument("--span-subframes", type=int, default=0,
+                    help="sub-frames per rendered span between states (0: planned in lockstep, 1 free-running; -1: always planned)")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(name)s: %(message)s")
@@ -287,7 +313,7 @@ def cli(argv: list[str] | None = None) -> int:
                                zenoh_listen=_endpoints(a.zenoh_listen), network_size_px=a.size,
                                camera=DEFAULT_CAMERA.with_size(a.width, a.height), lockstep=a.lockstep,
                                frame_rate_hz=a.frame_rate, render_threads=a.render_threads,
-                               max_subframes=a.max_subframes,
+                               max_subframes=a.max_subframes, span_subframes=a.span_subframes,
                                scene_timeout_s=a.scene_timeout)
     except ValueError as e:
         ap.error(str(e))

@@ -19,3 +19,12 @@ def test_that_free_running_caps_the_sub_frames_and_lockstep_keeps_the_training_c
     for bad in (dict(max_subframes=-1), dict(render_threads=-1)):
         with pytest.raises(ValueError, match=next(iter(bad))):
             PerceptionConfig(**bad)
+
+
+def test_that_free_running_renders_one_sub_frame_per_span_and_lockstep_plans_them():
+    assert PerceptionConfig(lockstep=True).span_n is None  # planned: the training frames
+    assert PerceptionConfig(lockstep=False).span_n == 1
+    assert PerceptionConfig(lockstep=False, span_subframes=-1).span_n is None
+    assert PerceptionConfig(lockstep=True, span_subframes=3).span_n == 3
+    with pytest.raises(ValueError, match="span_subframes"):
+        PerceptionConfig(span_subframes=-2)

@@ -1,0 +1,73 @@
+"""The companion's command step with a stand-in autopilot link and frame source (the real
+ONNX runtime): the policy runs once per frame, keep-alive resends repeat its command."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from autopilot_bridge.companion import Companion, Phase
+from autopilot_bridge.config import CompanionConfig
+from autopilot_bridge.frames import Frame
+from autopilot_bridge.telemetry import Telemetry
+
+SIZE = 32
+
+
+class _Link:
+    def __init__(self) -> None:
+        self.tel = Telemetry(sysid=1, mode=(6, 0), pos_ned_m=(5.0, 0.0, -3.0), vel_ned_m_s=(5.0, 0.0, 0.0),
+                             sim_ms=10_000, last_rx_wall=time.monotonic())
+        self.sent: list[tuple[int, float, float, float]] = []
+
+    def setpoint(self, time_boot_ms: int, vx: float, vy: float, z_ned_m: float, yaw_rad: float = 0.0) -> None:
+        self.sent.append((time_boot_ms, vx, vy, z_ned_m))
+
+    def statustext(self, severity: int, text: str) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class _Frames:
+    def close(self) -> None:
+        pass
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    import torch
+
+    from policy.export import export_onnx
+    from policy.model import StudentConfig, StudentNet
+
+    torch.manual_seed(5)
+    return export_onnx(StudentNet(StudentConfig(variant="fusion", image_size_px=SIZE)), tmp_path_factory.mktemp("m") / "s.onnx")
+
+
+def _frame(seq: int, t_us: int, rng: np.random.Generator) -> Frame:
+    d = np.repeat(rng.uniform(0, 1, (1, SIZE, SIZE)).astype(np.float32), 3, axis=0)
+    b = np.repeat((rng.uniform(0, 1, (1, SIZE, SIZE)) > 0.8).astype(np.float32), 3, axis=0)
+    return Frame(seq, t_us, d, b, time.perf_counter())
+
+
+def test_that_the_policy_runs_once_per_frame_and_a_resend_repeats_its_command(model):
+    link = _Link()
+    comp = Companion(CompanionConfig(model=model, speed_m_s=5.0), link=link, frames=_Frames())
+    comp.phase = Phase.FLY
+    calls = []
+    run = comp.runtime.velocity_command
+    comp.runtime.velocity_command = lambda *a: calls.append(a[0]) or run(*a)
+    rng = np.random.default_rng(0)
+    f1, f2 = _frame(1, 9_990_000, rng), _frame(2, 10_000_000, rng)
+    comp._send(time.monotonic(), f1)
+    comp._send(time.monotonic(), f1)  # no new frame within the period: the keep-alive resend
+    comp._send(time.monotonic(), f2)
+    assert len(calls) == 2 and calls[0] is f1.depth and calls[1] is f2.depth
+    (s1, *v1), (s1b, *v1b), (s2, *v2) = link.sent
+    assert s1 == s1b == 9_990 and s2 == 10_000  # stamped with each frame's capture time, ms
+    assert v1 == v1b and v1 != v2 and v1[2] == -3.0  # the same command again; altitude held
+    assert abs(np.hypot(v1[0], v1[1]) - 5.0) < 1e-4  # unit xy direction scaled by v_set
+    assert len(comp.frame_to_setpoint_s) == 2 and all(x >= 0 for x in comp.frame_to_setpoint_s)
