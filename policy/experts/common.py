@@ -46,6 +46,7 @@ class FeasibilityConfig:
     path_samples: int = 6  # pieces per candidate path (the "segment" chord needs only 1 against static obstacles)
     response_delay_s: float = 0.1  # closed-loop velocity response of the SITL controller
     response_tau_s: float = 0.35
+    response_accel_max_m_s2: float = math.inf  # the response's acceleration limit (inf: none; README.md)
     # feasibility look-ahead decoupled from the waypoint distance: each candidate *direction* is
     # checked out to max(|waypoint - p|, lookahead_min_m, lookahead_time_s * speed) while the
     # command still points at the waypoint. 0 / 0: check only to the waypoint (paper-literal).
@@ -84,6 +85,8 @@ class FeasibilityConfig:
             raise ValueError(f"path_model must be 'segment' or 'response', got {self.path_model!r}")
         if self.path_samples < 1 or not self.response_tau_s > 0 or self.response_delay_s < 0:
             raise ValueError("path_samples must be >= 1, response_tau_s > 0, response_delay_s >= 0")
+        if not self.response_accel_max_m_s2 > 0:
+            raise ValueError(f"response_accel_max_m_s2 must be > 0 (inf: no limit), got {self.response_accel_max_m_s2}")
         if not self.lookahead_max_m > 0:
             raise ValueError(f"lookahead_max_m must be > 0, got {self.lookahead_max_m}")
         if self.lookahead_min_m < 0 or self.lookahead_time_s < 0 or not 0 < self.trapped_speed_factor <= 1:
@@ -135,6 +138,19 @@ COURSE_AXIS.flags.writeable = False
 COURSE_FRAME = frame_axes(COURSE_AXIS)
 for _a in COURSE_FRAME:
     _a.flags.writeable = False
+
+
+def _response_k(s: np.ndarray, e0: np.ndarray, tau_s: float, a_max: float) -> np.ndarray:
+    """:func:`kernels.response_k`, vectorised (the numpy reference)."""
+    plain = tau_s * (1.0 - np.exp(-s / tau_s))
+    if not math.isfinite(a_max):
+        return plain
+    limited = e0 > a_max * tau_s
+    e = np.where(limited, e0, 1.0)
+    t1 = np.where(limited, (e0 - a_max * tau_s) / a_max, 0.0)
+    lin = s - 0.5 * a_max * s * s / e
+    tail = t1 - 0.5 * a_max * t1 * t1 / e + (a_max * tau_s / e) * tau_s * (1.0 - np.exp(-np.maximum(s - t1, 0.0) / tau_s))
+    return np.where(limited, np.where(s <= t1, lin, tail), plain)
 
 
 def _pieces_point_dist(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -237,10 +253,11 @@ class ObstacleModel:
         v0 = v0[:, None, :] if v0.ndim == 2 else v0
         if cfg.path_model == "segment":
             return tau, p + tau[..., None] * u
-        dl, tc = cfg.response_delay_s, cfg.response_tau_s
+        dl, tc, am = cfg.response_delay_s, cfg.response_tau_s, cfg.response_accel_max_m_s2
         s = np.maximum(tau - dl, 0.0)[..., None]
         early = np.minimum(tau, dl)[..., None]
-        pos = p + early * v0 + s * u + (v0 - u) * tc * (1.0 - np.exp(-s / tc))
+        e0 = np.sqrt(((v0 - u) ** 2).sum(axis=-1, keepdims=True))
+        pos = p + early * v0 + s * u + (v0 - u) * _response_k(s, e0, tc, am)
         return tau, pos
 
     def end_velocity(self, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed_m_s: float) -> np.ndarray:
@@ -248,8 +265,15 @@ class ObstacleModel:
         u = speed_m_s * d
         if self.cfg.path_model == "segment":
             return u
-        s = np.maximum(length / speed_m_s - self.cfg.response_delay_s, 0.0)[:, None]
-        return u + (v0 - u) * np.exp(-s / self.cfg.response_tau_s)
+        cfg = self.cfg
+        s = np.maximum(length / speed_m_s - cfg.response_delay_s, 0.0)[:, None]
+        e0 = np.sqrt(((v0 - u) ** 2).sum(axis=-1, keepdims=True))
+        tc, am = cfg.response_tau_s, cfg.response_accel_max_m_s2
+        if not math.isfinite(am):
+            return u + (v0 - u) * np.exp(-s / tc)
+        t1 = np.maximum(e0 - am * tc, 0.0) / am  # the linear (acceleration-limited) phase
+        lin = np.where(e0 > 0, 1.0 - am * np.minimum(s, t1) / np.maximum(e0, 1e-12), 1.0)
+        return u + (v0 - u) * lin * np.exp(-np.maximum(s - t1, 0.0) / tc)
 
     def path_clearance(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
                        t_s: float, speed_m_s: float) -> np.ndarray:
@@ -306,7 +330,8 @@ class ObstacleModel:
         tau, pos, out = np.empty((C, J + 1)), np.empty((C, J + 1, 3)), np.empty((C, J))
         use_bounds = cfg.include_bounds and self.course is not None
         kernels.static_pieces(p, v0, np.ascontiguousarray(d, dtype=np.float64), np.asarray(length, dtype=np.float64),
-                              float(speed), cfg.response_delay_s, cfg.response_tau_s, cfg.path_model == "segment",
+                              float(speed), cfg.response_delay_s, cfg.response_tau_s, cfg.response_accel_max_m_s2,
+                              cfg.path_model == "segment",
                               self.sx, self.sc, self.sr, self.sr_max, self.cx, self.cxy, self.cr, self.ch, self.cr_max,
                               _BROAD_PAD_M, cfg.vehicle_radius_m, self._bounds, use_bounds, tau, pos, out)
         if len(self.dr):
@@ -423,7 +448,7 @@ def decision_params(feas: FeasibilityConfig, score: ScoreConfig, has_course: boo
     """The scalar settings of :func:`kernels.decide`, packed at its ``P_*`` indices."""
     K = kernels
     prm = np.zeros(K.N_PARAMS)
-    for i, v in ((K.P_DELAY, feas.response_delay_s), (K.P_TAU, feas.response_tau_s),
+    for i, v in ((K.P_DELAY, feas.response_delay_s), (K.P_TAU, feas.response_tau_s), (K.P_AMAX, feas.response_accel_max_m_s2),
                  (K.P_SEGMENT, feas.path_model == "segment"), (K.P_PAD, _BROAD_PAD_M), (K.P_VR, feas.vehicle_radius_m),
                  (K.P_BOUNDS, feas.include_bounds and has_course), (K.P_LOOK_MIN, feas.lookahead_min_m),
                  (K.P_LOOK_TIME, feas.lookahead_time_s), (K.P_LOOK_MAX, feas.lookahead_max_m), (K.P_DYN_DT, feas.dyn_dt_s),

@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["static_pieces", "spheres_min", "cylinders_min", "dynamic_near", "dynamic_min", "decide", "N_PARAMS"]
+__all__ = ["response_k", "static_pieces", "spheres_min", "cylinders_min", "dynamic_near", "dynamic_min", "decide", "N_PARAMS"]
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -158,14 +158,33 @@ def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: np.n
 
 
 @njit(**_JIT)
+def response_k(s: float, e0: float, tau_s: float, a_max: float) -> float:
+    """∫₀ˢ e(σ)/e₀ dσ for the velocity error e of the path model (|v0 − u| = e₀ at s = 0): it
+    decays as de/dt = −e/τ, but at most ``a_max`` (m/s²) fast, so a large turn first changes
+    the velocity linearly at a_max until e = a_max·τ, then exponentially. a_max = inf: the
+    plain first-order response τ(1 − e^(−s/τ))."""
+    if s <= 0.0:
+        return 0.0
+    if not e0 > a_max * tau_s:
+        return tau_s * (1.0 - math.exp(-s / tau_s))
+    t1 = (e0 - a_max * tau_s) / a_max
+    if s <= t1:
+        return s - 0.5 * a_max * s * s / e0
+    return t1 - 0.5 * a_max * t1 * t1 / e0 + (a_max * tau_s / e0) * tau_s * (1.0 - math.exp(-(s - t1) / tau_s))
+
+
+@njit(**_JIT)
 def _paths(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float, delay_s: float,
-           tau_s: float, segment: bool, tau_out: np.ndarray, pos_out: np.ndarray) -> None:
+           tau_s: float, a_max: float, segment: bool, tau_out: np.ndarray, pos_out: np.ndarray) -> None:
     """Each candidate's predicted path: times (C, J+1) and positions (C, J+1, 3) from starts
     ``p`` and velocities ``v0`` (C, 3) along unit ``d`` over ``length``: the chord when
-    ``segment``, else the delayed first-order velocity response (ObstacleModel.predicted_path)."""
+    ``segment``, else the delayed, acceleration-limited first-order velocity response
+    (ObstacleModel.predicted_path, :func:`response_k`)."""
     C, J1 = tau_out.shape
     for c in range(C):
         ux, uy, uz = speed * d[c, 0], speed * d[c, 1], speed * d[c, 2]
+        ex, ey, ez = v0[c, 0] - ux, v0[c, 1] - uy, v0[c, 2] - uz
+        e0 = math.sqrt(ex * ex + ey * ey + ez * ez)
         for j in range(J1):
             t = length[c] / speed * j / (J1 - 1)
             tau_out[c, j] = t
@@ -174,10 +193,10 @@ def _paths(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, spe
             else:
                 s = max(t - delay_s, 0.0)
                 e = min(t, delay_s)
-                k = tau_s * (1.0 - math.exp(-s / tau_s))
-                px = p[c, 0] + e * v0[c, 0] + s * ux + (v0[c, 0] - ux) * k
-                py = p[c, 1] + e * v0[c, 1] + s * uy + (v0[c, 1] - uy) * k
-                pz = p[c, 2] + e * v0[c, 2] + s * uz + (v0[c, 2] - uz) * k
+                k = response_k(s, e0, tau_s, a_max)
+                px = p[c, 0] + e * v0[c, 0] + s * ux + ex * k
+                py = p[c, 1] + e * v0[c, 1] + s * uy + ey * k
+                pz = p[c, 2] + e * v0[c, 2] + s * uz + ez * k
             pos_out[c, j, 0], pos_out[c, j, 1], pos_out[c, j, 2] = px, py, pz
 
 
@@ -213,7 +232,7 @@ def _finish(pos: np.ndarray, vehicle_radius: float, bounds: np.ndarray, use_boun
 
 @njit(**_JIT)
 def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float,
-                  delay_s: float, tau_s: float, segment: bool,
+                  delay_s: float, tau_s: float, a_max: float, segment: bool,
                   sx: np.ndarray, sc: np.ndarray, sr: np.ndarray, sr_max: float,
                   cx: np.ndarray, cxy: np.ndarray, cr: np.ndarray, ch: np.ndarray, cr_max: float,
                   pad: float, vehicle_radius: float, bounds: np.ndarray, use_bounds: bool,
@@ -222,7 +241,7 @@ def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarr
     candidate's predicted path (:func:`_paths`), a broad phase (obstacles within ``pad`` of each
     piece's box: exact below ``pad``), spheres and trunks, minus the vehicle radius, then the
     course walls. Writes times (C, J+1), positions (C, J+1, 3) and piece clearances (C, J)."""
-    _paths(p, v0, d, length, speed, delay_s, tau_s, segment, tau_out, pos_out)
+    _paths(p, v0, d, length, speed, delay_s, tau_s, a_max, segment, tau_out, pos_out)
     _static_raw(pos_out, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, pad, out)
     _finish(pos_out, vehicle_radius, bounds, use_bounds, out)
 
@@ -230,8 +249,8 @@ def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarr
 # decide()'s scalar parameters: one float64 array per expert, packed by common.decision_params
 (P_DELAY, P_TAU, P_SEGMENT, P_PAD, P_VR, P_BOUNDS, P_LOOK_MIN, P_LOOK_TIME, P_LOOK_MAX, P_DYN_DT,
  P_W_GOAL, P_W_SAFETY, P_W_X, P_W_Y, P_SAFETY_NORM, P_LAT_NORM, P_VERT_NORM, P_TURN,
- P_D_SAFETY, P_RELAX_STEP, P_MAX_RELAX, P_RELAX_HORIZON, P_HORIZON_MARGIN) = range(23)
-N_PARAMS = 23
+ P_D_SAFETY, P_RELAX_STEP, P_MAX_RELAX, P_RELAX_HORIZON, P_HORIZON_MARGIN, P_AMAX) = range(24)
+N_PARAMS = 24
 
 
 @njit(**_JIT)
@@ -310,7 +329,7 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
     for u in range(U):
         pp[u], vv[u], du[u], cu[u] = p, v0, d[uniq[u]], check[uniq[u]]
     tau, pos, pu = np.empty((U, J + 1)), np.empty((U, J + 1, 3)), np.empty((U, J))
-    _paths(pp, vv, du, cu, pspeed, prm[P_DELAY], prm[P_TAU], prm[P_SEGMENT] > 0, tau, pos)
+    _paths(pp, vv, du, cu, pspeed, prm[P_DELAY], prm[P_TAU], prm[P_AMAX], prm[P_SEGMENT] > 0, tau, pos)
     pad = prm[P_PAD]
     _static_raw(pos, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, pad, pu)
     if len(dr):

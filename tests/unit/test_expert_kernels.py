@@ -35,11 +35,12 @@ def _compare(ref: np.ndarray, fast: np.ndarray) -> None:
 
 
 @pytest.mark.parametrize("spec", ["static:2000011", "mixed:2000012", "forest:2000013"])
-@pytest.mark.parametrize("path_model", ["response", "segment"])
-def test_that_the_compiled_clearance_equals_the_numpy_reference(spec, path_model):
+@pytest.mark.parametrize("path_model, a_max", [("response", math.inf), ("response", 15.0), ("segment", math.inf)],
+                         ids=["response", "response-accel-limited", "segment"])
+def test_that_the_compiled_clearance_equals_the_numpy_reference(spec, path_model, a_max):
     scene = scene_from_spec(spec)
-    ref = ObstacleModel(scene, FeasibilityConfig(path_model=path_model, kernels="numpy"))
-    fast = ObstacleModel(scene, FeasibilityConfig(path_model=path_model, kernels="numba"))
+    ref = ObstacleModel(scene, FeasibilityConfig(path_model=path_model, kernels="numpy", response_accel_max_m_s2=a_max))
+    fast = ObstacleModel(scene, FeasibilityConfig(path_model=path_model, kernels="numba", response_accel_max_m_s2=a_max))
     rng = np.random.default_rng(7)
     for _ in range(12):
         p = np.array([rng.uniform(0.0, 50.0), rng.uniform(-8.0, 8.0), -rng.uniform(1.0, 9.0)])
@@ -146,3 +147,51 @@ def test_that_the_coinciding_sps_waypoints_are_the_four_straight_ones():
     first = sps.coinciding()
     assert len(first) == 32 and np.count_nonzero(first != np.arange(32)) == 3
     assert set(first[[0, 8, 16, 24]]) == {0}  # φ = 0 of each direction is the straight waypoint
+
+
+def test_that_the_acceleration_limited_response_predicts_a_hard_turn_of_the_sitl():
+    """A 30° turn at 17 m/s in the SITL (the in-process runner's vehicle and OFFBOARD path):
+    the first-order model without a limit (default) runs ahead of the vehicle by most of a
+    metre; with the limit of 15 m/s² (delay 0.2 s, τ 0.2 s, fitted on 5-17 m/s, 10-30° turns:
+    README.md) it stays within 0.3 m over the 1.2 s a decision's path spans. Its end velocity
+    is the derivative of the path (the dead-end check starts there)."""
+    from policy.interface import Command
+    from policy.runner import FlightConfig, _apply, _takeoff
+    from sitl.commander import NavState
+
+    cfg = FlightConfig(speed_m_s=17.0)
+    from sitl.sim import Simulation
+
+    sim = Simulation(cfg.sim, world=Scene(kind="static"))
+    assert _takeoff(sim, cfg)
+    _apply(sim, Command((0.0, 0.0, math.nan), hold_alt_m=3.0))
+    sim.commander.set_mode(NavState.OFFBOARD, sim.state)
+    for k in range(900):  # 3 s at 17 m/s along x
+        if k % 10 == 0:
+            _apply(sim, Command((17.0, 0.0, math.nan), hold_alt_m=3.0))
+        sim.step()
+    d = np.array([math.cos(math.radians(30)), math.sin(math.radians(30)), 0.0])
+    p0, v0 = np.array(sim.state.pos_ned_m), np.array(sim.state.vel_ned_m_s)
+    ts, flown = [], []
+    for k in range(360):
+        if k % 10 == 0:
+            _apply(sim, Command((17.0 * d[0], 17.0 * d[1], math.nan), hold_alt_m=3.0))
+        sim.step()
+        if (k + 1) % 15 == 0:
+            ts.append((k + 1) / 300)
+            flown.append(np.array(sim.state.pos_ned_m) - p0)
+    flown = np.array(flown)[:, :2]
+
+    def error(**kw) -> float:
+        m = ObstacleModel(Scene(kind="static"), FeasibilityConfig(**kw))
+        pred = np.array([m.predicted_path(np.zeros(3), v0, d[None], np.array([17.0 * t]), 17.0, samples=1)[1][0, -1, :2]
+                         for t in ts])
+        return float(np.abs(pred - flown).max())
+
+    limited = dict(response_delay_s=0.2, response_tau_s=0.2, response_accel_max_m_s2=15.0)
+    assert error() > 0.6 and error(**limited) < 0.3
+    m = ObstacleModel(Scene(kind="static"), FeasibilityConfig(**limited))
+    L, h = 17.0 * 0.9, 1e-4
+    a = m.predicted_path(np.zeros(3), v0, d[None], np.array([L - 17.0 * h]), 17.0, samples=1)[1][0, -1]
+    b = m.predicted_path(np.zeros(3), v0, d[None], np.array([L + 17.0 * h]), 17.0, samples=1)[1][0, -1]
+    np.testing.assert_allclose(m.end_velocity(v0, d[None], np.array([L]), 17.0)[0], (b - a) / (2 * h), atol=1e-3)
