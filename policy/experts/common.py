@@ -47,6 +47,10 @@ class FeasibilityConfig:
     response_delay_s: float = 0.1  # closed-loop velocity response of the SITL controller
     response_tau_s: float = 0.35
     response_accel_max_m_s2: float = math.inf  # the response's acceleration limit (inf: none; README.md)
+    # the controller clamps the vertical velocity setpoint to MPC_Z_VEL_MAX_UP / _DN (the SITL's
+    # defaults): the response path flies toward the command so clamped. inf / inf: unclamped
+    response_vz_up_max_m_s: float = 3.0
+    response_vz_down_max_m_s: float = 2.0
     # feasibility look-ahead decoupled from the waypoint distance: each candidate *direction* is
     # checked out to max(|waypoint - p|, lookahead_min_m, lookahead_time_s * speed) while the
     # command still points at the waypoint. 0 / 0: check only to the waypoint (paper-literal).
@@ -85,6 +89,8 @@ class FeasibilityConfig:
             raise ValueError(f"path_model must be 'segment' or 'response', got {self.path_model!r}")
         if self.path_samples < 1 or not self.response_tau_s > 0 or self.response_delay_s < 0:
             raise ValueError("path_samples must be >= 1, response_tau_s > 0, response_delay_s >= 0")
+        if not (self.response_vz_up_max_m_s > 0 and self.response_vz_down_max_m_s > 0):
+            raise ValueError("response_vz_up_max_m_s and response_vz_down_max_m_s must be > 0 (inf: unclamped)")
         if not self.response_accel_max_m_s2 > 0:
             raise ValueError(f"response_accel_max_m_s2 must be > 0 (inf: no limit), got {self.response_accel_max_m_s2}")
         if not self.lookahead_max_m > 0:
@@ -241,7 +247,8 @@ class ObstacleModel:
         """(times (C, J+1) s from now, positions (C, J+1, 3)) of the flight toward each waypoint.
 
         ``segment``: the straight chord ``p + d·v·τ``. ``response``: the velocity relaxes from
-        ``v0`` to ``v·d`` after ``response_delay_s`` with time constant ``response_tau_s``
+        ``v0`` to ``v·d`` (its vertical part clamped to the controller's limits,
+        ``response_vz_*_max_m_s``) after ``response_delay_s`` with time constant ``response_tau_s``
         (the closed-loop response of our controller, measured), so the path bends out of the
         current motion instead of jumping onto the chord. ``p`` and ``v0`` are (3,) or one per
         candidate (C, 3); ``samples`` overrides ``path_samples``."""
@@ -254,11 +261,18 @@ class ObstacleModel:
         if cfg.path_model == "segment":
             return tau, p + tau[..., None] * u
         dl, tc, am = cfg.response_delay_s, cfg.response_tau_s, cfg.response_accel_max_m_s2
+        u = self._clamped(u)
         s = np.maximum(tau - dl, 0.0)[..., None]
         early = np.minimum(tau, dl)[..., None]
         e0 = np.sqrt(((v0 - u) ** 2).sum(axis=-1, keepdims=True))
         pos = p + early * v0 + s * u + (v0 - u) * _response_k(s, e0, tc, am)
         return tau, pos
+
+    def _clamped(self, u: np.ndarray) -> np.ndarray:
+        """The commanded velocities ``u`` (..., 3) with the vertical part clamped as the controller does."""
+        u = u.copy()
+        u[..., 2] = np.clip(u[..., 2], -self.cfg.response_vz_up_max_m_s, self.cfg.response_vz_down_max_m_s)
+        return u
 
     def end_velocity(self, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed_m_s: float) -> np.ndarray:
         """Velocity (C, 3) at the end of :meth:`predicted_path` (where the continuation starts)."""
@@ -266,6 +280,7 @@ class ObstacleModel:
         if self.cfg.path_model == "segment":
             return u
         cfg = self.cfg
+        u = self._clamped(u)
         s = np.maximum(length / speed_m_s - cfg.response_delay_s, 0.0)[:, None]
         e0 = np.sqrt(((v0 - u) ** 2).sum(axis=-1, keepdims=True))
         tc, am = cfg.response_tau_s, cfg.response_accel_max_m_s2
@@ -331,7 +346,7 @@ class ObstacleModel:
         use_bounds = cfg.include_bounds and self.course is not None
         kernels.static_pieces(p, v0, np.ascontiguousarray(d, dtype=np.float64), np.asarray(length, dtype=np.float64),
                               float(speed), cfg.response_delay_s, cfg.response_tau_s, cfg.response_accel_max_m_s2,
-                              cfg.path_model == "segment",
+                              cfg.response_vz_up_max_m_s, cfg.response_vz_down_max_m_s, cfg.path_model == "segment",
                               self.sx, self.sc, self.sr, self.sr_max, self.cx, self.cxy, self.cr, self.ch, self.cr_max,
                               _BROAD_PAD_M, cfg.vehicle_radius_m, self._bounds, use_bounds, tau, pos, out)
         if len(self.dr):
@@ -449,6 +464,7 @@ def decision_params(feas: FeasibilityConfig, score: ScoreConfig, has_course: boo
     K = kernels
     prm = np.zeros(K.N_PARAMS)
     for i, v in ((K.P_DELAY, feas.response_delay_s), (K.P_TAU, feas.response_tau_s), (K.P_AMAX, feas.response_accel_max_m_s2),
+                 (K.P_VZ_UP, feas.response_vz_up_max_m_s), (K.P_VZ_DN, feas.response_vz_down_max_m_s),
                  (K.P_SEGMENT, feas.path_model == "segment"), (K.P_PAD, _BROAD_PAD_M), (K.P_VR, feas.vehicle_radius_m),
                  (K.P_BOUNDS, feas.include_bounds and has_course), (K.P_LOOK_MIN, feas.lookahead_min_m),
                  (K.P_LOOK_TIME, feas.lookahead_time_s), (K.P_LOOK_MAX, feas.lookahead_max_m), (K.P_DYN_DT, feas.dyn_dt_s),

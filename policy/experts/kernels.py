@@ -175,14 +175,18 @@ def response_k(s: float, e0: float, tau_s: float, a_max: float) -> float:
 
 @njit(**_JIT)
 def _paths(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float, delay_s: float,
-           tau_s: float, a_max: float, segment: bool, tau_out: np.ndarray, pos_out: np.ndarray) -> None:
+           tau_s: float, a_max: float, vz_up: float, vz_down: float, segment: bool, tau_out: np.ndarray,
+           pos_out: np.ndarray) -> None:
     """Each candidate's predicted path: times (C, J+1) and positions (C, J+1, 3) from starts
     ``p`` and velocities ``v0`` (C, 3) along unit ``d`` over ``length``: the chord when
-    ``segment``, else the delayed, acceleration-limited first-order velocity response
-    (ObstacleModel.predicted_path, :func:`response_k`)."""
+    ``segment``, else the delayed, acceleration-limited first-order velocity response toward
+    the command with its vertical part clamped to [−vz_up, vz_down] (NED) as the controller
+    clamps it (ObstacleModel.predicted_path, :func:`response_k`)."""
     C, J1 = tau_out.shape
     for c in range(C):
         ux, uy, uz = speed * d[c, 0], speed * d[c, 1], speed * d[c, 2]
+        if not segment:
+            uz = min(max(uz, -vz_up), vz_down)
         ex, ey, ez = v0[c, 0] - ux, v0[c, 1] - uy, v0[c, 2] - uz
         e0 = math.sqrt(ex * ex + ey * ey + ez * ez)
         for j in range(J1):
@@ -232,7 +236,7 @@ def _finish(pos: np.ndarray, vehicle_radius: float, bounds: np.ndarray, use_boun
 
 @njit(**_JIT)
 def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float,
-                  delay_s: float, tau_s: float, a_max: float, segment: bool,
+                  delay_s: float, tau_s: float, a_max: float, vz_up: float, vz_down: float, segment: bool,
                   sx: np.ndarray, sc: np.ndarray, sr: np.ndarray, sr_max: float,
                   cx: np.ndarray, cxy: np.ndarray, cr: np.ndarray, ch: np.ndarray, cr_max: float,
                   pad: float, vehicle_radius: float, bounds: np.ndarray, use_bounds: bool,
@@ -241,7 +245,7 @@ def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarr
     candidate's predicted path (:func:`_paths`), a broad phase (obstacles within ``pad`` of each
     piece's box: exact below ``pad``), spheres and trunks, minus the vehicle radius, then the
     course walls. Writes times (C, J+1), positions (C, J+1, 3) and piece clearances (C, J)."""
-    _paths(p, v0, d, length, speed, delay_s, tau_s, a_max, segment, tau_out, pos_out)
+    _paths(p, v0, d, length, speed, delay_s, tau_s, a_max, vz_up, vz_down, segment, tau_out, pos_out)
     _static_raw(pos_out, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, pad, out)
     _finish(pos_out, vehicle_radius, bounds, use_bounds, out)
 
@@ -249,8 +253,8 @@ def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarr
 # decide()'s scalar parameters: one float64 array per expert, packed by common.decision_params
 (P_DELAY, P_TAU, P_SEGMENT, P_PAD, P_VR, P_BOUNDS, P_LOOK_MIN, P_LOOK_TIME, P_LOOK_MAX, P_DYN_DT,
  P_W_GOAL, P_W_SAFETY, P_W_X, P_W_Y, P_SAFETY_NORM, P_LAT_NORM, P_VERT_NORM, P_TURN,
- P_D_SAFETY, P_RELAX_STEP, P_MAX_RELAX, P_RELAX_HORIZON, P_HORIZON_MARGIN, P_AMAX) = range(24)
-N_PARAMS = 24
+ P_D_SAFETY, P_RELAX_STEP, P_MAX_RELAX, P_RELAX_HORIZON, P_HORIZON_MARGIN, P_AMAX, P_VZ_UP, P_VZ_DN) = range(26)
+N_PARAMS = 26
 
 
 @njit(**_JIT)
@@ -329,7 +333,8 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
     for u in range(U):
         pp[u], vv[u], du[u], cu[u] = p, v0, d[uniq[u]], check[uniq[u]]
     tau, pos, pu = np.empty((U, J + 1)), np.empty((U, J + 1, 3)), np.empty((U, J))
-    _paths(pp, vv, du, cu, pspeed, prm[P_DELAY], prm[P_TAU], prm[P_AMAX], prm[P_SEGMENT] > 0, tau, pos)
+    _paths(pp, vv, du, cu, pspeed, prm[P_DELAY], prm[P_TAU], prm[P_AMAX], prm[P_VZ_UP], prm[P_VZ_DN],
+           prm[P_SEGMENT] > 0, tau, pos)
     pad = prm[P_PAD]
     _static_raw(pos, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, pad, pu)
     if len(dr):
