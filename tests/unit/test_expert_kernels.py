@@ -195,3 +195,23 @@ def test_that_the_acceleration_limited_response_predicts_a_hard_turn_of_the_sitl
     a = m.predicted_path(np.zeros(3), v0, d[None], np.array([L - 17.0 * h]), 17.0, samples=1)[1][0, -1]
     b = m.predicted_path(np.zeros(3), v0, d[None], np.array([L + 17.0 * h]), 17.0, samples=1)[1][0, -1]
     np.testing.assert_allclose(m.end_velocity(v0, d[None], np.array([L]), 17.0)[0], (b - a) / (2 * h), atol=1e-3)
+
+
+@pytest.mark.parametrize("kernels", ["numba", "numpy"])
+def test_that_the_response_path_climbs_no_faster_than_the_controller_lets_it(kernels):
+    # 45° up at 17 m/s commands 12 m/s of climb; the controller clamps it to MPC_Z_VEL_MAX_UP = 3
+    m = ObstacleModel(Scene(kind="static"), FeasibilityConfig(kernels=kernels))
+    d = np.array([[math.sqrt(0.5), 0.0, -math.sqrt(0.5)]])
+    v0 = np.array([17.0, 0.0, 0.0])
+    _, pos = m.predicted_path(np.zeros(3), v0, d, np.array([17.0]), 17.0, samples=1)
+    climb = -pos[0, -1, 2]
+    assert 0.0 < climb <= 3.0 * 1.0  # 1 s of flight at most 3 m/s up
+    free = ObstacleModel(Scene(kind="static"), FeasibilityConfig(response_vz_up_max_m_s=math.inf))
+    assert -free.predicted_path(np.zeros(3), v0, d, np.array([17.0]), 17.0, samples=1)[1][0, -1, 2] > 6.0
+    # the compiled paths are the same paths: a sphere 2 m above the clamped path's end is found
+    # 2 m away (minus the vehicle radius), not passed through as the unclamped path would
+    p0 = np.array([0.0, 0.0, -3.0])  # 3 m up, clear of the ground and the 10 m ceiling
+    end = p0 + pos[0, -1]
+    scene = Scene(kind="static", static=StaticSpheres((end + np.array([0.0, 0.0, -2.0]))[None], np.array([0.5])))
+    c = ObstacleModel(scene, FeasibilityConfig(kernels=kernels)).piece_clearance(p0, v0, d, np.array([17.0]), 0.0, 17.0)
+    assert math.isclose(float(c.min()), 2.0 - 0.5 - 0.15, abs_tol=1e-6)
