@@ -47,10 +47,11 @@ class FeasibilityConfig:
     response_delay_s: float = 0.1  # closed-loop velocity response of the SITL controller
     response_tau_s: float = 0.35
     response_accel_max_m_s2: float = math.inf  # the response's acceleration limit (inf: none; README.md)
-    # the controller clamps the vertical velocity setpoint to MPC_Z_VEL_MAX_UP / _DN (the SITL's
-    # defaults): the response path flies toward the command so clamped. inf / inf: unclamped
-    response_vz_up_max_m_s: float = 3.0
-    response_vz_down_max_m_s: float = 2.0
+    # the controller clamps the vertical velocity setpoint to MPC_Z_VEL_MAX_UP / _DN (3 / 2 m/s
+    # in the SITL): with these set, the response path flies toward the command so clamped.
+    # inf / inf (default): unclamped, as before; measured in README.md
+    response_vz_up_max_m_s: float = math.inf
+    response_vz_down_max_m_s: float = math.inf
     # feasibility look-ahead decoupled from the waypoint distance: each candidate *direction* is
     # checked out to max(|waypoint - p|, lookahead_min_m, lookahead_time_s * speed) while the
     # command still points at the waypoint. 0 / 0: check only to the waypoint (paper-literal).

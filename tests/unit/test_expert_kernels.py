@@ -39,8 +39,11 @@ def _compare(ref: np.ndarray, fast: np.ndarray) -> None:
                          ids=["response", "response-accel-limited", "segment"])
 def test_that_the_compiled_clearance_equals_the_numpy_reference(spec, path_model, a_max):
     scene = scene_from_spec(spec)
-    ref = ObstacleModel(scene, FeasibilityConfig(path_model=path_model, kernels="numpy", response_accel_max_m_s2=a_max))
-    fast = ObstacleModel(scene, FeasibilityConfig(path_model=path_model, kernels="numba", response_accel_max_m_s2=a_max))
+    kw = dict(path_model=path_model, response_accel_max_m_s2=a_max)
+    if math.isfinite(a_max):  # the fitted model, with the controller's vertical clamp too
+        kw.update(response_vz_up_max_m_s=3.0, response_vz_down_max_m_s=2.0)
+    ref = ObstacleModel(scene, FeasibilityConfig(kernels="numpy", **kw))
+    fast = ObstacleModel(scene, FeasibilityConfig(kernels="numba", **kw))
     rng = np.random.default_rng(7)
     for _ in range(12):
         p = np.array([rng.uniform(0.0, 50.0), rng.uniform(-8.0, 8.0), -rng.uniform(1.0, 9.0)])
@@ -200,18 +203,19 @@ def test_that_the_acceleration_limited_response_predicts_a_hard_turn_of_the_sitl
 @pytest.mark.parametrize("kernels", ["numba", "numpy"])
 def test_that_the_response_path_climbs_no_faster_than_the_controller_lets_it(kernels):
     # 45° up at 17 m/s commands 12 m/s of climb; the controller clamps it to MPC_Z_VEL_MAX_UP = 3
-    m = ObstacleModel(Scene(kind="static"), FeasibilityConfig(kernels=kernels))
+    clamp = dict(response_vz_up_max_m_s=3.0, response_vz_down_max_m_s=2.0)
+    m = ObstacleModel(Scene(kind="static"), FeasibilityConfig(kernels=kernels, **clamp))
     d = np.array([[math.sqrt(0.5), 0.0, -math.sqrt(0.5)]])
     v0 = np.array([17.0, 0.0, 0.0])
     _, pos = m.predicted_path(np.zeros(3), v0, d, np.array([17.0]), 17.0, samples=1)
     climb = -pos[0, -1, 2]
     assert 0.0 < climb <= 3.0 * 1.0  # 1 s of flight at most 3 m/s up
-    free = ObstacleModel(Scene(kind="static"), FeasibilityConfig(response_vz_up_max_m_s=math.inf))
+    free = ObstacleModel(Scene(kind="static"), FeasibilityConfig())  # the default: unclamped
     assert -free.predicted_path(np.zeros(3), v0, d, np.array([17.0]), 17.0, samples=1)[1][0, -1, 2] > 6.0
     # the compiled paths are the same paths: a sphere 2 m above the clamped path's end is found
     # 2 m away (minus the vehicle radius), not passed through as the unclamped path would
     p0 = np.array([0.0, 0.0, -3.0])  # 3 m up, clear of the ground and the 10 m ceiling
     end = p0 + pos[0, -1]
     scene = Scene(kind="static", static=StaticSpheres((end + np.array([0.0, 0.0, -2.0]))[None], np.array([0.5])))
-    c = ObstacleModel(scene, FeasibilityConfig(kernels=kernels)).piece_clearance(p0, v0, d, np.array([17.0]), 0.0, 17.0)
+    c = ObstacleModel(scene, FeasibilityConfig(kernels=kernels, **clamp)).piece_clearance(p0, v0, d, np.array([17.0]), 0.0, 17.0)
     assert math.isclose(float(c.min()), 2.0 - 0.5 - 0.15, abs_tol=1e-6)
