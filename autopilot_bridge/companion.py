@@ -54,8 +54,8 @@ class Companion:
         self._phase_t = time.monotonic()
         self._last_send = 0.0
         self._last_frame_seq = -1
-        self._timed_seq = -1
-        self._cmd_seq, self._cmd_vel = -1, (0.0, 0.0)  # the last frame the policy ran on, and its command
+        self._cmd_frame, self._cmd_vel = (-1, -1), (0.0, 0.0)  # the last frame (seq, t_us) the policy ran on, its command
+        self._fly_since = float("inf")  # time.perf_counter() when FLY began
         self._pre_offboard_ms = -1
         self._holding_reason: str | None = None
         self._silent = False
@@ -106,25 +106,25 @@ class Companion:
                 log.error("autopilot telemetry lost: no more setpoints (autopilot failsafe takes over)")
             return
         self._silent = False
-        vel = (0.0, 0.0)
+        vel, timed = (0.0, 0.0), False
         fresh = frame is not None and (tel.sim_ms - frame.t_us / 1000.0) <= self.cfg.max_frame_age_s * 1000.0
         if self.phase == Phase.FLY and (self.cfg.mission == "auto" or tel.offboard):
             if frame is None:
                 self._hold("no perception frame yet")
             elif not fresh:
                 self._hold(f"perception frame {tel.sim_ms - frame.t_us / 1000.0:.0f} ms old")
-            elif frame.seq == self._cmd_seq:  # a keep-alive resend: the same frame's command again
+            elif (frame.seq, frame.t_us) == self._cmd_frame:  # a keep-alive resend: that frame's command again
                 vel = self._cmd_vel
             else:
                 v = self._policy_velocity(frame)
                 if v is not None:
                     vel = v
                     self._holding_reason = None
-                self._cmd_seq, self._cmd_vel = frame.seq, vel
+                self._cmd_frame, self._cmd_vel = (frame.seq, frame.t_us), vel
+                timed = frame.arrival_s >= self._fly_since
         stamp = frame.t_us // 1000 if frame is not None else max(tel.sim_ms, 0)
         self.link.setpoint(stamp, vel[0], vel[1], -self.cfg.course_alt_m)
-        if frame is not None and frame.seq != self._timed_seq and vel != (0.0, 0.0):
-            self._timed_seq = frame.seq
+        if timed:  # the policy ran on a frame that arrived while flying
             self.frame_to_setpoint_s.append(time.perf_counter() - frame.arrival_s)
         self._last_send = now
 
@@ -170,6 +170,8 @@ class Companion:
 
     def _enter(self, phase: Phase) -> None:
         log.info("phase: %s", phase.value)
+        if phase == Phase.FLY:
+            self._fly_since = time.perf_counter()
         self.phase = phase
         self._phase_t = time.monotonic()
 

@@ -19,8 +19,9 @@ Rules, one per line:
   for the first state at or past each control instant. Sub-frames are capped at
   ``REALTIME_MAX_SUBFRAMES`` per control window (lockstep: the configured 48), so near
   obstacles the renderer keeps up with the clock and the BEM gets coarser rather than late;
-  the last span of a window (from the last state rendered ahead to the control instant) is
-  one sub-frame (``final_span_subframes``), so a frame is one render after its state arrives.
+  every span between states is one sub-frame at most (``span_subframes``) and the state just
+  before a control instant is left to the window, so a frame is one render after its state
+  arrives.
 - Lockstep (``lockstep=True``): every state is taken in arrival order (a FIFO), because the
   SITL waits for the companion's answer to each control period's frame; the states in between
   control instants are not rendered (no latency to hide), so each window is rendered from one
@@ -242,7 +243,7 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
         st = queue.get(0.1)
         if st is None:
             continue
-        if last is not None and st.t_us == last.t_us:
+        if last is not None and st.t_us in (last.t_us, prev_t_us):
             if st.t_us == last_frame_t_us:
                 pub.put(last_payload)  # a repeated state: nothing new to render, say it again
             continue
@@ -302,7 +303,8 @@ def cli(argv: list[str] | None = None) -> int:
     ap.add_argument("--render-threads", type=int, default=0,
                     help="threads rendering sub-frames, same frames for any count (0: 2 in lockstep, else 1)")
     ap.add_argument("--max-subframes", type=int, default=0,
-                    help=f"sub-frames per control window at most (0: 48 in lockstep, {REALTIME_MAX_SUBFRAMES} free-running)")
+                    help=f"sub-frames per control window at most when spans are planned (0: 48 in lockstep, "
+                         f"{REALTIME_MAX_SUBFRAMES} free-running with --span-subframes -1)")
     ap.add_argument("--span-subframes", type=int, default=0,
                     help="sub-frames per rendered span between states (0: planned in lockstep, 1 free-running; -1: always planned)")
     ap.add_argument("-v", "--verbose", action="store_true")

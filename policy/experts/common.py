@@ -551,6 +551,10 @@ class CandidateExpert:
         p = np.asarray(obs.state.pos_ned_m, dtype=np.float64)
         v0 = np.asarray(obs.state.vel_ned_m_s, dtype=np.float64)
         wp = np.asarray(waypoints_ned_m, dtype=np.float64).reshape(-1, 3)
+        if first is not None:
+            first = np.asarray(first, dtype=np.int64)
+            if first.shape != (len(wp),) or np.any(first > np.arange(len(wp))) or np.any(first[first] != first):
+                raise ValueError("first[c] must be the index (<= c) of a candidate c coincides with, itself its own first")
         return self._evaluate(obs, p, v0, self.sampling_axis(v0), wp, first)
 
     def _evaluate(self, obs: Observation, p: np.ndarray, v0: np.ndarray, axis: np.ndarray, wp: np.ndarray,
@@ -582,6 +586,8 @@ class CandidateExpert:
     def _decide(self, obs: Observation, p: np.ndarray, v0: np.ndarray, wp: np.ndarray, speed: float,
                 axis: np.ndarray, first: np.ndarray) -> Evaluation:
         m = self.model
+        if obs.t_s < 0 and len(m.dr):
+            raise ValueError(f"dynamic obstacles are predicted from t = 0 on, asked for t = {obs.t_s} s")
         while True:
             d, pieces, clear, score, i, margin, k, h, rows = kernels.decide(
                 p, v0, wp, first, speed, obs.t_s, obs.goal_x_m, obs.hold_alt_m, axis, self._prm, self.feas.path_samples,

@@ -56,7 +56,7 @@ def _frame(seq: int, t_us: int, rng: np.random.Generator) -> Frame:
 def test_that_the_policy_runs_once_per_frame_and_a_resend_repeats_its_command(model):
     link = _Link()
     comp = Companion(CompanionConfig(model=model, speed_m_s=5.0), link=link, frames=_Frames())
-    comp.phase = Phase.FLY
+    comp._enter(Phase.FLY)  # frames that arrive from now on are timed
     calls = []
     run = comp.runtime.velocity_command
     comp.runtime.velocity_command = lambda *a: calls.append(a[0]) or run(*a)

@@ -28,3 +28,70 @@ def test_that_free_running_renders_one_sub_frame_per_span_and_lockstep_plans_the
     assert PerceptionConfig(lockstep=True, span_subframes=3).span_n == 3
     with pytest.raises(ValueError, match="span_subframes"):
         PerceptionConfig(span_subframes=-2)
+
+
+class _Head:
+    """Records what the loop asks of the sensor head; every state is due for rendering."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, int, object]] = []
+
+    def _out(self):
+        from types import SimpleNamespace
+
+        import numpy as np
+
+        return SimpleNamespace(net_depth=np.zeros((3, 8, 8), np.float32), net_bem=np.zeros((3, 8, 8), np.float32),
+                               n_subframes=1)
+
+    def reset(self, scene, st):
+        self.calls.append(("reset", st.t_us, None))
+        return self._out()
+
+    def window(self, scene, st, n_subframes=None):
+        self.calls.append(("window", st.t_us, n_subframes))
+        return self._out()
+
+    def advance(self, scene, st, n_subframes=None):
+        self.calls.append(("advance", st.t_us, n_subframes))
+
+    def due(self, st) -> bool:
+        return True
+
+
+@pytest.mark.parametrize("lockstep", [False, True], ids=["free-running", "lockstep"])
+def test_that_the_loop_renders_states_ahead_but_leaves_the_one_before_each_control_instant(lockstep):
+    import threading
+
+    from perception.__main__ import _run
+    from sitl.msgs import VehicleState
+
+    # 300 Hz states (the SITL's integer µs clock), control instants every 10th
+    t = [round(k * 1e6 / 300) for k in range(31)]
+    states = [VehicleState(u, (0.0, 0.0, -3.0), (5.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) for u in t]
+    states.insert(10, states[9])  # the state just before a control instant, repeated
+    stop = threading.Event()
+
+    class _Queue:
+        arrival: dict = {}
+
+        def get(self, timeout_s):
+            if not states:
+                stop.set()
+                return None
+            return states.pop(0)
+
+    put = []
+    head = _Head()
+    seq = _run(PerceptionConfig(lockstep=lockstep, network_size_px=8), head, None, _Queue(),
+               type("P", (), {"put": lambda self, b: put.append(b)})(), stop)
+    windows = [c for c in head.calls if c[0] in ("reset", "window")]
+    assert [c[1] for c in windows] == [t[0], t[10], t[20], t[30]] and seq == 4
+    assert len(put) == 4  # one frame per control instant; the repeated state is neither rendered nor republished
+    advanced = [c[1] for c in head.calls if c[0] == "advance"]
+    if lockstep:
+        assert advanced == [] and all(c[2] is None for c in windows[1:])  # planned windows, as in training
+    else:
+        # every state but the control instants and the one just before each is rendered ahead, one sub-frame each
+        assert advanced == [u for k, u in enumerate(t) if k % 10 not in (0, 9)]
+        assert {c[2] for c in head.calls if c[0] != "reset"} == {1}
