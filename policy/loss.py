@@ -37,8 +37,10 @@ def path_obstacle_distance(unit_xy: Tensor, v_set_m_s: Tensor, obstacles: Tensor
     return d.min(dim=1).values
 
 
-def imitation_loss(pred_unit_xy: Tensor, label_unit_xy: Tensor, v_set_m_s: Tensor, obstacles: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Returns (total, velocity term, penalty term), each averaged over the batch."""
+def imitation_loss(pred_unit_xy: Tensor, label_unit_xy: Tensor, v_set_m_s: Tensor, obstacles: Tensor,
+                   horizon_s: float = 1.0, w_penalty: float = W_PENALTY) -> tuple[Tensor, Tensor, Tensor]:
+    """Returns (total, velocity term, penalty term), each averaged over the batch; the total is
+    0.7 × velocity + ``w_penalty`` × penalty over a path of ``horizon_s``."""
     vel = ((label_unit_xy - pred_unit_xy) ** 2).sum(dim=1).mean()
-    pen = penalty(path_obstacle_distance(pred_unit_xy, v_set_m_s, obstacles)).mean()
-    return W_VELOCITY * vel + W_PENALTY * pen, vel, pen
+    pen = penalty(path_obstacle_distance(pred_unit_xy, v_set_m_s, obstacles, horizon_s)).mean()
+    return W_VELOCITY * vel + w_penalty * pen, vel, pen

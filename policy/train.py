@@ -50,12 +50,16 @@ class TrainConfig:
     device: str = "auto"  # auto | cpu | cuda
     max_steps_per_epoch: int | None = None
     num_threads: int | None = None
+    penalty_horizon_s: float = 1.0  # the predicted path the loss's penalty term checks (policy.loss)
+    penalty_weight: float = 0.3  # the paper's 0.3
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
             raise ValueError("epochs, batch_size must be >= 1 and lr > 0")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if not (self.penalty_horizon_s > 0 and self.penalty_weight >= 0):
+            raise ValueError("penalty_horizon_s must be > 0 and penalty_weight >= 0")
 
 
 PRESETS = {
@@ -125,7 +129,7 @@ def _evaluate(model, data: _Arrays, cfg: TrainConfig, device) -> tuple[float, fl
         for i in range(0, len(data), cfg.batch_size):
             idx = np.arange(i, min(i + cfg.batch_size, len(data)))
             d, b, st, lab, obs, vset = data.batch(idx, None, device)
-            t, v, p = imitation_loss(model(d, b, st).float(), lab, vset, obs)
+            t, v, p = imitation_loss(model(d, b, st).float(), lab, vset, obs, cfg.penalty_horizon_s, cfg.penalty_weight)
             n = len(idx)
             tot, vel, pen = tot + t.item() * n, vel + v.item() * n, pen + p.item() * n
     return tot / len(data), vel / len(data), pen / len(data)
@@ -210,7 +214,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             d, b, st, lab, obs, vset = tr.batch(idx, flip, device)
             with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=amp):
                 pred = model(d, b, st)
-            loss, _, _ = imitation_loss(pred.float(), lab, vset, obs)
+            loss, _, _ = imitation_loss(pred.float(), lab, vset, obs, cfg.penalty_horizon_s, cfg.penalty_weight)
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.step(opt)

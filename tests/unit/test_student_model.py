@@ -76,6 +76,13 @@ def test_that_the_path_distance_is_the_segment_distance_to_the_nearest_obstacle(
     assert d[1].item() == pytest.approx(math.sqrt(9.0 + 0.25) - 0.4, abs=1e-5)
     total, vel, pen = imitation_loss(unit, unit, v, obs)
     assert vel.item() == 0.0 and total.item() == pytest.approx(0.3 * pen.item())
+    # a 0.5 s horizon ends 2.5 m ahead, short of the sphere: the distance is from (2.5, 0) then
+    _, _, pen_short = imitation_loss(unit[:1], unit[:1], v[:1], obs[:1], horizon_s=0.5)
+    assert pen_short.item() == pytest.approx(penalty(torch.tensor(math.sqrt(0.25 + 1.0 + 0.25) - 0.4)).item(), rel=1e-5)
+    # the weight scales the penalty term only (0: velocity MSE alone, the cpu preset)
+    wrong = torch.tensor([[0.0, 1.0]])
+    t0, v0, _ = imitation_loss(wrong, unit[:1], v[:1], obs[:1], w_penalty=0.0)
+    assert t0.item() == pytest.approx(0.7 * v0.item()) and v0.item() == pytest.approx(2.0)
 
 
 def test_that_imagenet_format_weights_load_from_a_local_file(tmp_path):
