@@ -338,7 +338,7 @@ class ObstacleModel:
         return best
 
     def _piece_clearance_compiled(self, p, v0, d, length, t_s, speed: float, samples: int | None) -> np.ndarray:
-        """:meth:`piece_clearance` through :func:`kernels.static_pieces` (+ :func:`kernels.dynamic_min`)."""
+        """:meth:`piece_clearance` through :func:`kernels.static_pieces` (+ :func:`kernels.dynamic_pieces`)."""
         cfg = self.cfg
         C, J = len(d), cfg.path_samples if samples is None else samples
         p = np.ascontiguousarray(np.broadcast_to(np.asarray(p, dtype=np.float64), (C, 3)))
@@ -351,8 +351,10 @@ class ObstacleModel:
                               self.sx, self.sc, self.sr, self.sr_max, self.cx, self.cxy, self.cr, self.ch, self.cr_max,
                               _BROAD_PAD_M, cfg.vehicle_radius_m, self._bounds, use_bounds, tau, pos, out)
         if len(self.dr):
-            lo, hi = pos.reshape(-1, 3).min(axis=0), pos.reshape(-1, 3).max(axis=0)
-            dyn = self._dynamic_clearance(pos, np.reshape(t_s, (-1, 1)) + tau, lo, hi)
+            t_abs = np.reshape(t_s, (-1, 1)) + tau
+            self.dynamic_lattice(float(t_abs.min()), float(t_abs.max()))  # the lattice rows these times need
+            dyn = np.full((C, J), np.inf)
+            kernels.dynamic_pieces(pos, np.ascontiguousarray(t_abs / cfg.dyn_dt_s), self._lat, self.dr, _BROAD_PAD_M, dyn)
             out = np.minimum(out, dyn - cfg.vehicle_radius_m)
         return out
 
@@ -377,8 +379,9 @@ class ObstacleModel:
         return out
 
     def _dynamic_clearance(self, pos: np.ndarray, t_abs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """Per piece (C, J): vehicle and obstacle both move linearly between samples, so the
-        closest approach is the distance of the relative segment to the origin (exact)."""
+        """Per piece (C, J), the numpy reference of :func:`kernels.dynamic_pieces`: vehicle and
+        obstacle both move linearly between samples, so the closest approach is the distance of
+        the relative segment to the origin (exact)."""
         pad = _BROAD_PAD_M
         k0, table = self.dynamic_lattice(float(t_abs.min()), float(t_abs.max()))  # one lattice per call
         cmin, cmax = table.min(axis=0), table.max(axis=0)  # the swept box of each centre
@@ -386,11 +389,6 @@ class ObstacleModel:
         near = np.flatnonzero(np.all((cmax > lo - pad - r[:, None]) & (cmin < hi + pad + r[:, None]), axis=1))
         if len(near) == 0:
             return np.full((len(pos), pos.shape[1] - 1), np.inf)
-        if self.compiled:
-            out = np.full((len(pos), pos.shape[1] - 1), np.inf)
-            kernels.dynamic_min(np.ascontiguousarray(pos), np.ascontiguousarray(t_abs / self.cfg.dyn_dt_s),
-                                self._lat, r, near, out)
-            return out
         cen, r = self._interpolate(k0, table[:, near], t_abs), r[near]  # (C, J+1, N, 3)
         e = pos[:, :-1, None, :] - cen[:, :-1]  # (C, J, N, 3) relative at interval start
         g = pos[:, 1:, None, :] - cen[:, 1:] - e
@@ -507,9 +505,11 @@ class CandidateExpert:
         self.model: ObstacleModel | None = None
         self.v_set_m_s = 0.0
         self.last: Evaluation | None = None
+        self._wp_axes: tuple | None = None
 
     # subclasses ------------------------------------------------------------------
-    def waypoints(self, p: np.ndarray, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+    def waypoint_offsets(self, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        """The candidate waypoints (C, 3) relative to the vehicle in the sampling frame ``axes``."""
         raise NotImplementedError
 
     def vertical_allowed(self) -> bool:
@@ -521,6 +521,13 @@ class CandidateExpert:
         return None
 
     # shared ----------------------------------------------------------------------
+    def waypoints(self, p: np.ndarray, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        """The candidate waypoints (C, 3) from position ``p``; the offsets are kept while the
+        sampling frame is the same object (on the course axis: the whole flight)."""
+        if axes is not self._wp_axes:
+            self._wp_axes, self._wp_off = axes, self.waypoint_offsets(axes)
+        return p + self._wp_off
+
     def reset(self, scene: Any, v_set_m_s: float) -> None:
         if not v_set_m_s > 0:
             raise ValueError(f"v_set_m_s must be > 0, got {v_set_m_s}")
@@ -529,6 +536,7 @@ class CandidateExpert:
         self.last = None
         self._prm = decision_params(self.feas, self.score_cfg, self.model.course is not None)
         self._first: np.ndarray | None = None  # subclasses: self.coinciding() once their waypoints are set
+        self._wp_axes: tuple | None = None  # the frame the cached waypoint offsets are for
 
     def sampling_axis(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
         if self.axis_mode == "velocity":
@@ -589,7 +597,7 @@ class CandidateExpert:
         if obs.t_s < 0 and len(m.dr):
             raise ValueError(f"dynamic obstacles are predicted from t = 0 on, asked for t = {obs.t_s} s")
         while True:
-            d, pieces, clear, score, i, margin, k, h, rows = kernels.decide(
+            pieces, clear, score, i, margin, k, h, rows = kernels.decide(
                 p, v0, wp, first, speed, obs.t_s, obs.goal_x_m, obs.hold_alt_m, axis, self._prm, self.feas.path_samples,
                 m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr)
             if i >= 0:

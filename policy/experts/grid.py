@@ -51,15 +51,8 @@ class GridExpert(CandidateExpert):
         super().__init__(cfg.feasibility, cfg.score, cfg.axis, cfg.launch_accel_m_s2)
         self.cfg = cfg
         self._off = grid_offsets(cfg)
-        self._wp_axes: tuple | None = None
 
-    def waypoints(self, p: np.ndarray, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
-        if axes is not self._wp_axes:  # the offsets from p, kept while the sampling frame is the same object
-            fwd, lat, vert = axes
-            dist = self.cfg.plane_dist_m if self.cfg.plane_dist_m is not None else self.v_set_m_s
-            self._wp_axes, self._wp_off = axes, dist * fwd + self._off[:, :1] * lat + self._off[:, 1:] * vert
-        return p + self._wp_off
-
-    def reset(self, scene, v_set_m_s: float) -> None:
-        super().reset(scene, v_set_m_s)
-        self._wp_axes: tuple | None = None
+    def waypoint_offsets(self, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        fwd, lat, vert = axes
+        dist = self.cfg.plane_dist_m if self.cfg.plane_dist_m is not None else self.v_set_m_s
+        return dist * fwd + self._off[:, :1] * lat + self._off[:, 1:] * vert

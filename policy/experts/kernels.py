@@ -17,7 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["response_k", "static_pieces", "spheres_min", "cylinders_min", "dynamic_near", "dynamic_min", "decide", "N_PARAMS"]
+__all__ = ["response_k", "static_pieces", "spheres_min", "cylinders_min", "dynamic_near", "dynamic_min",
+           "dynamic_pieces", "decide", "N_PARAMS"]
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -155,6 +156,22 @@ def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: np.n
                 d = math.sqrt(qx * qx + qy * qy + qz * qz) - rn
                 if d < out[ci, j]:
                     out[ci, j] = d
+
+
+@njit(**_JIT)
+def dynamic_pieces(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: np.ndarray, pad: float,
+                   out: np.ndarray) -> None:
+    """The moving spheres against every piece (C, J) of the paths ``pos`` (C, J+1, 3) sampled at
+    ``lattice_x`` (C, J+1) lattice steps: the broad phase over the paths' box (:func:`dynamic_near`)
+    then :func:`dynamic_min`. ``lat`` must hold the rows up to floor(max lattice_x) + 1."""
+    k_lo, k_hi = int(math.floor(lattice_x.min() + 1e-9)), int(math.floor(lattice_x.max() + 1e-9))
+    flat = pos.reshape(-1, 3)
+    lo, hi = np.empty(3), np.empty(3)
+    for ax in range(3):
+        lo[ax], hi[ax] = flat[:, ax].min(), flat[:, ax].max()
+    near = dynamic_near(lat, k_lo, k_hi + 1, r, lo, hi, pad)
+    if len(near):
+        dynamic_min(pos, lattice_x, lat, r, near, out)
 
 
 @njit(**_JIT)
@@ -303,7 +320,7 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
            lat: np.ndarray, dr: np.ndarray):
     """One planning decision of CandidateExpert (``evaluate`` then ``select``) for waypoints
     ``wp`` (C, 3) from position ``p`` and velocity ``v0``; ``first[c]`` is the index of the first
-    candidate known to be the same waypoint as c (or c): only those paths are checked. Returns (unit directions (C, 3), piece
+    candidate known to be the same waypoint as c (or c): only those paths are checked. Returns (piece
     clearances (C, J), whole-path clearances (C,), scores (C,), index, margin, relaxation steps,
     horizon pieces, lattice rows needed). When the dynamic lattice ``lat`` (K, N, 3; from step
     0) is too short for the paths the last value is the K needed and nothing else is valid
@@ -320,38 +337,21 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
         ch_ = max(L, look) if look > 0 else L
         check[c] = min(ch_, prm[P_LOOK_MAX])
     pspeed = max(speed, 0.5)
-    U = 0
-    for c in range(C):
-        U += first[c] == c
-    uniq = np.empty(U, dtype=np.int64)
-    u = 0
-    for c in range(C):
-        if first[c] == c:
-            uniq[u] = c
-            u += 1
+    uniq = np.nonzero(first == np.arange(C))[0]  # the candidates checked; the others copy first[c]
+    U = len(uniq)
     pp, vv, du, cu = np.empty((U, 3)), np.empty((U, 3)), np.empty((U, 3)), np.empty(U)
     for u in range(U):
         pp[u], vv[u], du[u], cu[u] = p, v0, d[uniq[u]], check[uniq[u]]
     tau, pos, pu = np.empty((U, J + 1)), np.empty((U, J + 1, 3)), np.empty((U, J))
     _paths(pp, vv, du, cu, pspeed, prm[P_DELAY], prm[P_TAU], prm[P_AMAX], prm[P_VZ_UP], prm[P_VZ_DN],
            prm[P_SEGMENT] > 0, tau, pos)
-    pad = prm[P_PAD]
-    _static_raw(pos, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, pad, pu)
+    _static_raw(pos, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, prm[P_PAD], pu)
     if len(dr):
-        lx = np.empty((U, J + 1))
-        for u in range(U):
-            for j in range(J + 1):
-                lx[u, j] = (t_s + tau[u, j]) / prm[P_DYN_DT]
-        k_lo, k_hi = int(math.floor(lx.min() + 1e-9)), int(math.floor(lx.max() + 1e-9))
-        if lat.shape[0] < k_hi + 2:
-            return d, pu, length, length, -1, 0.0, 0, 0, k_hi + 2
-        flat = pos.reshape(-1, 3)
-        lo, hi = np.empty(3), np.empty(3)
-        for ax in range(3):
-            lo[ax], hi[ax] = flat[:, ax].min(), flat[:, ax].max()
-        near = dynamic_near(lat, k_lo, k_hi + 1, dr, lo, hi, pad)
-        if len(near):
-            dynamic_min(pos, lx, lat, dr, near, pu)
+        lx = (t_s + tau) / prm[P_DYN_DT]
+        rows = int(math.floor(lx.max() + 1e-9)) + 2
+        if lat.shape[0] < rows:
+            return pu, length, length, -1, 0.0, 0, 0, rows
+        dynamic_pieces(pos, lx, lat, dr, prm[P_PAD], pu)
     _finish(pos, prm[P_VR], bounds, prm[P_BOUNDS] > 0, pu)
     pieces = np.empty((C, J))
     row = np.empty(C, dtype=np.int64)
@@ -368,7 +368,7 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
     hm = prm[P_HORIZON_MARGIN]
     if prm[P_RELAX_HORIZON] == 0 or clear.max() > hm:
         i, margin, k = _relax_select(clear, score, prm)
-        return d, pieces, clear, score, i, margin, k, J, 0
+        return pieces, clear, score, i, margin, k, J, 0
     cum = pieces.copy()  # horizon relaxation (common.relax_horizon_and_select)
     for c in range(C):
         for j in range(1, J):
@@ -380,4 +380,4 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
     rescored = np.empty(C)
     _score(p, d, length, short, axis, goal, course_alt, prm, rescored)
     i, margin, k = _relax_select(short, rescored, prm)
-    return d, pieces, clear, score, i, margin, k, h, 0
+    return pieces, clear, score, i, margin, k, h, 0

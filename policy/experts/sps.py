@@ -84,7 +84,6 @@ class SpsExpert(CandidateExpert):
         super().__init__(cfg.feasibility, cfg.score, cfg.axis, cfg.launch_accel_m_s2)
         self.cfg = cfg
         self._phi = self._theta = np.zeros(0)
-        self._wp_axes: tuple | None = None
 
     def reset(self, scene, v_set_m_s: float) -> None:
         super().reset(scene, v_set_m_s)
@@ -92,7 +91,6 @@ class SpsExpert(CandidateExpert):
         self._local = np.stack([np.cos(self._phi), np.sin(self._phi) * np.cos(self._theta),
                                 np.sin(self._phi) * np.sin(self._theta)], axis=1)
         self._first = self.coinciding()
-        self._wp_axes: tuple | None = None
 
     @property
     def radius_m(self) -> float:
@@ -107,7 +105,5 @@ class SpsExpert(CandidateExpert):
         loc = self._local
         return np.array([next(j for j in range(c + 1) if np.array_equal(loc[j], loc[c])) for c in range(len(loc))])
 
-    def waypoints(self, p: np.ndarray, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
-        if axes is not self._wp_axes:  # the offsets from p, kept while the sampling frame is the same object
-            self._wp_axes, self._wp_off = axes, self.radius_m * (self._local @ np.stack(axes))
-        return p + self._wp_off
+    def waypoint_offsets(self, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        return self.radius_m * (self._local @ np.stack(axes))

@@ -153,43 +153,23 @@ def test_that_the_coinciding_sps_waypoints_are_the_four_straight_ones():
 
 
 def test_that_the_acceleration_limited_response_predicts_a_hard_turn_of_the_sitl():
-    """A 30° turn at 17 m/s in the SITL (the in-process runner's vehicle and OFFBOARD path):
-    the first-order model without a limit (default) runs ahead of the vehicle by most of a
-    metre; with the limit of 15 m/s² (delay 0.2 s, τ 0.2 s, fitted on 5-17 m/s, 10-30° turns:
-    README.md) it stays within 0.3 m over the 1.2 s a decision's path spans. Its end velocity
-    is the derivative of the path (the dead-end check starts there)."""
-    from policy.interface import Command
-    from policy.runner import FlightConfig, _apply, _takeoff
-    from sitl.commander import NavState
+    """A 30° turn at 17 m/s in the SITL (the in-process runner's vehicle and OFFBOARD path, flown
+    by tools/fit_response.py): the first-order model without a limit (default) runs ahead of the
+    vehicle by most of a metre; with the limit of 15 m/s² (delay 0.2 s, τ 0.2 s, fitted on 5-17
+    m/s, 10-30° turns: README.md) it stays within 0.3 m over the 1.2 s a decision's path spans.
+    Its end velocity is the derivative of the path (the dead-end check starts there)."""
+    import sys
 
-    cfg = FlightConfig(speed_m_s=17.0)
-    from sitl.sim import Simulation
+    from tests.conftest import ROOT
 
-    sim = Simulation(cfg.sim, world=Scene(kind="static"))
-    assert _takeoff(sim, cfg)
-    _apply(sim, Command((0.0, 0.0, math.nan), hold_alt_m=3.0))
-    sim.commander.set_mode(NavState.OFFBOARD, sim.state)
-    for k in range(900):  # 3 s at 17 m/s along x
-        if k % 10 == 0:
-            _apply(sim, Command((17.0, 0.0, math.nan), hold_alt_m=3.0))
-        sim.step()
-    d = np.array([math.cos(math.radians(30)), math.sin(math.radians(30)), 0.0])
-    p0, v0 = np.array(sim.state.pos_ned_m), np.array(sim.state.vel_ned_m_s)
-    ts, flown = [], []
-    for k in range(360):
-        if k % 10 == 0:
-            _apply(sim, Command((17.0 * d[0], 17.0 * d[1], math.nan), hold_alt_m=3.0))
-        sim.step()
-        if (k + 1) % 15 == 0:
-            ts.append((k + 1) / 300)
-            flown.append(np.array(sim.state.pos_ned_m) - p0)
-    flown = np.array(flown)[:, :2]
+    sys.path.insert(0, str(ROOT / "tools"))
+    from fit_response import turn, worst_error_m  # noqa: E402
+
+    flight = turn(17.0, 30.0)
+    _, _, v0, d = flight
 
     def error(**kw) -> float:
-        m = ObstacleModel(Scene(kind="static"), FeasibilityConfig(**kw))
-        pred = np.array([m.predicted_path(np.zeros(3), v0, d[None], np.array([17.0 * t]), 17.0, samples=1)[1][0, -1, :2]
-                         for t in ts])
-        return float(np.abs(pred - flown).max())
+        return worst_error_m(flight, 17.0, FeasibilityConfig(**kw))
 
     limited = dict(response_delay_s=0.2, response_tau_s=0.2, response_accel_max_m_s2=15.0)
     assert error() > 0.6 and error(**limited) < 0.3
