@@ -11,6 +11,14 @@ them to the manifest, so an interrupted collection resumes by skipping committed
 DAgger (option, ``dagger_model``): the exported student flies (its commands are executed) while
 the expert labels every state it visits; the shards join the same dataset under their own names
 (``..._dagger``). One call is one DAgger round: collect, train on the aggregate, export, repeat.
+
+The labelling expert flies in the student's action space (decision, session 5): the student
+outputs a unit *xy* velocity and the altitude is held, so the expert is SPS with
+``directions="xy"`` (left/right only, course altitude held; SPS preset ``student_xy``, which
+also widens the cone to 1.3 rad) by default (``CollectConfig.expert_directions``). An expert that dodges a sphere by climbing over it gives
+an xy label of "straight on" in front of that sphere, which the student, who cannot climb,
+cannot use: sessions 1-4 collected such labels from the 3-D grid expert. ``"paper"`` keeps
+the expert's own 3-D sampling (the only choice for ``grid`` and ``vitfly``, which have no xy mode).
 """
 from __future__ import annotations
 
@@ -47,6 +55,7 @@ class CollectConfig:
     image_size_px: int = 224
     k_obstacles: int = 8
     expert: str = "sps"
+    expert_directions: str = "xy"  # "xy": the labels live in the student's xy action space (docstring)
     noise_frac: float = 0.15
     first_seed: int = 0
     workers: int = max(1, (os.cpu_count() or 1))
@@ -56,6 +65,18 @@ class CollectConfig:
     def __post_init__(self) -> None:
         if self.n_scenes < 1 or self.repeats < 1 or not self.speeds_m_s:
             raise ValueError("need at least one scene, repeat and speed")
+        if self.expert_directions not in ("xy", "paper"):
+            raise ValueError(f"expert_directions must be 'xy' or 'paper', got {self.expert_directions!r}")
+        if self.expert_directions == "xy" and self.expert != "sps":
+            raise ValueError(f"expert {self.expert!r} has no xy-only mode; use expert_directions='paper' "
+                             "(--expert-directions paper) or the sps expert")
+
+    def make_expert(self):
+        from policy.experts import make_policy
+
+        if self.expert == "sps":
+            return make_policy("sps", preset="student_xy") if self.expert_directions == "xy" else make_policy("sps")
+        return make_policy(self.expert)
 
 
 @dataclass(frozen=True)
@@ -144,7 +165,6 @@ class _Recorder:
 
 def _run_job(args: tuple[CollectConfig, Job]) -> tuple[Job, str, int, dict, str]:
     cfg, job = args
-    from policy.experts import make_policy
     from sitl.world import scene_from_spec
 
     scene = scene_from_spec(job.scene)
@@ -160,7 +180,7 @@ def _run_job(args: tuple[CollectConfig, Job]) -> tuple[Job, str, int, dict, str]
         driver = StudentPolicy(OnnxPolicyRuntime(cfg.dagger_model))
         if driver.runtime.image_size_px != cfg.image_size_px:
             raise ValueError(f"DAgger model is {driver.runtime.image_size_px} px, the dataset {cfg.image_size_px} px")
-    rec = _Recorder(make_policy(cfg.expert), scene, writer, noise, rng, cfg.k_obstacles, driver=driver)
+    rec = _Recorder(cfg.make_expert(), scene, writer, noise, rng, cfg.k_obstacles, driver=driver)
     result = fly(rec, scene, FlightConfig(speed_m_s=job.speed_m_s), frame_source=SensorFrames(scene, sensor))
     tmp = cfg.out_dir / f".{job.name}.{os.getpid()}.tmp"
     files = writer.write(tmp)
@@ -177,7 +197,7 @@ def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = 
     def commit(res) -> None:
         job, tmp, n, files, outcome = res
         info = {"scene": job.scene, "split": "train", "speed_m_s": job.speed_m_s, "repeat": job.repeat,
-                "policy": cfg.expert, "driver": str(cfg.dagger_model) if job.dagger else cfg.expert, "outcome": outcome}
+                "policy": cfg.expert, "expert_directions": cfg.expert_directions, "driver": str(cfg.dagger_model) if job.dagger else cfg.expert, "outcome": outcome}
         manifest.commit(job.name, Path(tmp), n, files, info)
         bar.update(1)
 

@@ -48,6 +48,10 @@ def test_that_the_collection_wrote_verified_shards_with_labels_of_unit_length(pi
         assert 0.0 <= float(np.min(arrays["depth"])) and float(np.max(arrays["depth"])) <= 1.0
         assert set(np.unique(arrays["bem"])) <= {0, 1}
         assert np.asarray(arrays["bem"]).any()  # ego-motion produced events
+        # the labelling expert flies the student's xy action space: the altitude stays held at the
+        # course altitude (feature 8 = altitude error / 5 m) within 0.5 m, the controller's tracking
+        assert 5.0 * float(np.max(np.abs(arrays["state"][:, 8]))) < 0.5
+    assert {s["expert_directions"] for s in manifest.shards} == {"xy"}
     # collecting again does nothing: both shards are already there
     again = collect(CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1),
                     jobs=[Job("static:1", 5.0, 0), Job("forest:2", 5.0, 1)], progress=False)
@@ -95,3 +99,11 @@ def test_that_a_dagger_round_lets_the_student_fly_while_the_expert_labels(pipeli
     arrays = load_shards(m, names=[shard["name"]])[shard["name"]]
     assert len(arrays["label"]) > 10
     assert np.allclose(np.linalg.norm(arrays["label"], axis=1), 1.0, atol=1e-5)
+
+
+def test_that_an_expert_without_an_xy_mode_is_refused_for_xy_labels(tmp_path):
+    with pytest.raises(ValueError, match="no xy-only mode"):
+        CollectConfig(out_dir=tmp_path, expert="grid")
+    assert CollectConfig(out_dir=tmp_path, expert="grid", expert_directions="paper").make_expert().name == "grid"
+    sps = CollectConfig(out_dir=tmp_path).make_expert()
+    assert (sps.cfg.directions, sps.cfg.phi_max_rad) == ("xy", 1.3)
