@@ -1,0 +1,33 @@
+"""tools/evaluate: SPS presets as policies, the validation split, clear errors on bad policies."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from sitl.world import seeds_for_split
+
+TOOL = Path(__file__).resolve().parents[2] / "tools" / "evaluate"
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(TOOL), *args], capture_output=True, text=True, timeout=300)
+
+
+def test_that_evaluate_flies_an_sps_preset_on_validation_seeds(tmp_path):
+    r = _run("--policy", "sps:student_xy", "--policy", "straight", "--split", "val", "--scenes", "forest",
+             "--speeds", "17", "--flights", "1", "--workers", "1", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    table = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(table) == {"sps:student_xy", "straight"}
+    rows = [json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()]
+    assert {row["scene"] for row in rows} == {f"forest:{seeds_for_split('val', 1)[0]}"}
+    assert "val scenes per cell" in (tmp_path / "table.md").read_text()
+
+
+def test_that_evaluate_rejects_an_unknown_preset(tmp_path):
+    r = _run("--policy", "sps:fastest", "--out", str(tmp_path))
+    assert r.returncode == 2 and "unknown SPS preset 'fastest'" in r.stderr
+    r = _run("--policy", "grid:paper", "--out", str(tmp_path))
+    assert r.returncode == 2 and "only sps has presets" in r.stderr
