@@ -7,6 +7,12 @@ predicted path is the straight horizontal segment the command would fly in ``hor
 from their centre to that segment minus the radius, vertical cylinders the 2-D distance minus
 the radius. The distance is differentiable in the prediction, so the penalty pushes the
 predicted direction away from obstacles the expert's label alone would not explain.
+
+A path that enters an obstacle has distance 0 (decision, session 5): the signed segment
+distance is clamped at 0, so the penalty is at most 2, its value at contact. Unclamped,
+2·e^(−3d) grows without bound inside an obstacle: on ``data/cpu_xy`` the expert's own labels
+reached 113 (their 1 s straight path runs through a sphere in 9–16 % of the samples, though
+the expert's curved path does not), and those few samples swamped the imitation term.
 """
 from __future__ import annotations
 
@@ -20,7 +26,9 @@ W_PENALTY = 0.3
 
 
 def penalty(d_near_m: Tensor) -> Tensor:
-    return torch.where(d_near_m <= 0.5, 2.0 * torch.exp(-3.0 * d_near_m), torch.zeros_like(d_near_m))
+    """2·e^(−3d) for 0 ≤ d ≤ 0.5 m, 0 above; a negative (penetrating) distance counts as contact."""
+    d = torch.clamp(d_near_m, min=0.0)
+    return torch.where(d <= 0.5, 2.0 * torch.exp(-3.0 * d), torch.zeros_like(d))
 
 
 def path_obstacle_distance(unit_xy: Tensor, v_set_m_s: Tensor, obstacles: Tensor, horizon_s: float = 1.0) -> Tensor:

@@ -60,8 +60,9 @@ def test_that_depth2event_attends_with_depth_queries_over_event_keys():
 
 
 def test_that_the_penalty_is_2exp_minus_3d_below_half_a_metre_and_zero_above():
-    d = torch.tensor([-0.1, 0.0, 0.2, 0.5, 0.5001, 1.0, 5.0])
-    expect = [2 * math.exp(0.3), 2.0, 2 * math.exp(-0.6), 2 * math.exp(-1.5), 0.0, 0.0, 0.0]
+    d = torch.tensor([-3.0, -0.1, 0.0, 0.2, 0.5, 0.5001, 1.0, 5.0])
+    # a path into an obstacle is at distance 0: the contact value 2, never more
+    expect = [2.0, 2.0, 2.0, 2 * math.exp(-0.6), 2 * math.exp(-1.5), 0.0, 0.0, 0.0]
     assert penalty(d).tolist() == pytest.approx(expect, rel=1e-6)
 
 
