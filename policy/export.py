@@ -32,7 +32,8 @@ def load_student(checkpoint: str | Path) -> StudentNet:
         raise FileNotFoundError(f"checkpoint not found: {checkpoint}")
     ck = torch.load(checkpoint, map_location="cpu", weights_only=False)
     try:
-        model = StudentNet(StudentConfig(**ck["model_config"]))
+        # checkpoints from before the pooling/positional fields (sessions 1-4) averaged the tokens
+        model = StudentNet(StudentConfig(**{"pooling": "mean", "positional": False, **ck["model_config"]}))
         model.load_state_dict(ck["model"])
     except (KeyError, TypeError, RuntimeError) as e:
         raise ValueError(f"{checkpoint}: not a fusionfly student checkpoint ({e})") from None

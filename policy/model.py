@@ -4,13 +4,18 @@
     BEM   (B,3,224,224) ─ MobileNet-V3-Small features ─► (B,576,7,7) ─ tokens (B,49,576) ─┤
         depth2event = Attention(Q = depth, K = V = events)   (paper Eq. F_depth2event)     │
         event2depth = Attention(Q = events, K = V = depth)   (paper Eq. F_event2depth)     │
-        F_fusion = depth2event + event2depth, mean over the 49 tokens ─► (B, d_attn) ──────┤
+        F_fusion = depth2event + event2depth, flattened in token order ─► (B, 49·d_attn) ──┤
     state (B, STATE_DIM) ─ MLP ─► (B, state_hidden) ──────────────── concat ──────────────┘
         head MLP ─► (B, 2) ─ normalise ─► unit xy velocity (vx² + vy² = 1), scaled by v_set outside.
 
 Decisions: scaled dot-product attention over the 7×7 spatial tokens with learned Q/K/V projections
-to ``attn_dim`` (the paper gives the softmax form, not the projections); one head; token mean
-pooling. Variants (``StudentConfig.variant``): ``fusion`` (both paths, summed), ``depth2event``,
+to ``attn_dim`` (the paper gives the softmax form, not the projections); one head. Where an
+obstacle is (left or right) decides the dodge, so the tokens keep their place: a learned
+positional embedding per backbone is added to its tokens before the attention
+(``positional``), and the fused tokens are flattened in token order, not averaged
+(``pooling="flatten"``). Sessions 1-4 averaged them without positions (``pooling="mean"``,
+``positional=False``): the pooled feature could not tell left from right, and the network's
+validation error stayed at that of a constant prediction. Variants (``StudentConfig.variant``): ``fusion`` (both paths, summed), ``depth2event``,
 ``event2depth`` (one path), ``depth_only``/``event_only`` (one backbone, its projected tokens
 pooled; the other input is accepted and ignored, so every variant has the same I/O signature).
 ImageNet weights load from a local torchvision MobileNet-V3-Small state-dict file; nothing is
@@ -52,8 +57,12 @@ class StudentConfig:
     # closed loop (causal confusion). On data/cpu a linear fit of the label from the state alone
     # has a validation MSE of 0.076 against 0.114 for the constant, and 0.089 from the depth.
     state_inputs: str = "full"
+    pooling: str = "flatten"  # "flatten": fused tokens in order (B, T·d); "mean": averaged (B, d), sessions 1-4
+    positional: bool = True  # learned positional embedding added to each backbone's tokens
 
     def __post_init__(self) -> None:
+        if self.pooling not in ("flatten", "mean"):
+            raise ValueError(f"pooling must be 'flatten' or 'mean', got {self.pooling!r}")
         if self.state_inputs not in STATE_INPUTS:
             raise ValueError(f"unknown state_inputs {self.state_inputs!r}; choose one of {', '.join(STATE_INPUTS)}")
         if self.variant not in VARIANTS:
@@ -68,6 +77,14 @@ class StudentConfig:
     @property
     def uses_events(self) -> bool:
         return self.variant != "depth_only"
+
+    @property
+    def n_tokens(self) -> int:
+        return (self.image_size_px // 32) ** 2
+
+    @property
+    def fused_dim(self) -> int:
+        return self.attn_dim * (self.n_tokens if self.pooling == "flatten" else 1)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -105,21 +122,25 @@ class StudentNet(nn.Module):
         self.depth2event = CrossAttention(BACKBONE_CHANNELS, d) if cfg.variant in ("fusion", "depth2event") else None
         self.event2depth = CrossAttention(BACKBONE_CHANNELS, d) if cfg.variant in ("fusion", "event2depth") else None
         self.single_proj = nn.Linear(BACKBONE_CHANNELS, d) if cfg.variant in ("depth_only", "event_only") else None
+        pos = lambda used: nn.Parameter(torch.randn(1, cfg.n_tokens, BACKBONE_CHANNELS) * 0.02) if used and cfg.positional else None  # noqa: E731
+        self.depth_pos, self.event_pos = pos(cfg.uses_depth), pos(cfg.uses_events)
         mask = torch.zeros(cfg.state_dim)
         mask[list(i for i in STATE_INPUTS[cfg.state_inputs] if i < cfg.state_dim)] = 1.0
         self.register_buffer("state_mask", mask, persistent=False)
         self.state_mlp = nn.Sequential(nn.Linear(cfg.state_dim, cfg.state_hidden), nn.ReLU(), nn.Linear(cfg.state_hidden, cfg.state_hidden), nn.ReLU())
-        self.head = nn.Sequential(nn.Linear(d + cfg.state_hidden, cfg.head_hidden), nn.ReLU(), nn.Linear(cfg.head_hidden, 2))
+        self.head = nn.Sequential(nn.Linear(cfg.fused_dim + cfg.state_hidden, cfg.head_hidden), nn.ReLU(),
+                                  nn.Linear(cfg.head_hidden, 2))
 
     @staticmethod
-    def _tokens(backbone: nn.Module, img: Tensor) -> Tensor:
+    def _tokens(backbone: nn.Module, img: Tensor, pos: Tensor | None) -> Tensor:
         f = backbone(img)  # (B, 576, h, w)
-        return f.flatten(2).transpose(1, 2)  # (B, h*w, 576)
+        t = f.flatten(2).transpose(1, 2)  # (B, h*w, 576), row-major from the top left
+        return t if pos is None else t + pos
 
     def fused_feature(self, depth: Tensor, bem: Tensor) -> Tensor:
         v = self.cfg.variant
-        td = self._tokens(self.depth_backbone, depth) if self.depth_backbone is not None else None
-        te = self._tokens(self.event_backbone, bem) if self.event_backbone is not None else None
+        td = self._tokens(self.depth_backbone, depth, self.depth_pos) if self.depth_backbone is not None else None
+        te = self._tokens(self.event_backbone, bem, self.event_pos) if self.event_backbone is not None else None
         if v == "depth_only":
             fused = self.single_proj(td)
         elif v == "event_only":
@@ -130,7 +151,9 @@ class StudentNet(nn.Module):
                 fused = fused + self.depth2event(td, te)  # Q from depth, K/V from events
             if self.event2depth is not None:
                 fused = fused + self.event2depth(te, td)  # Q from events, K/V from depth
-        return fused.mean(dim=1)  # (B, d)
+        if self.cfg.pooling == "mean":
+            return fused.mean(dim=1)  # (B, d)
+        return fused.flatten(1)  # (B, T·d)
 
     def forward(self, depth: Tensor, bem: Tensor, state: Tensor) -> Tensor:
         """depth, bem: (B,3,S,S) in [0,1]; state: (B, STATE_DIM) -> unit xy velocity (B, 2)."""

@@ -130,3 +130,43 @@ def test_that_speed_alt_state_inputs_hide_the_motion_features_from_the_network()
     assert torch.all(s2.grad.abs().sum(dim=0) > 0)
     with pytest.raises(ValueError, match="state_inputs"):
         StudentConfig(state_inputs="velocity")
+
+
+@pytest.mark.parametrize("variant", ("fusion", "depth_only"))
+def test_that_the_fused_feature_tells_a_mirrored_scene_from_the_original(variant):
+    """Mirror the backbones' token grids left/right. Averaged tokens without positions (sessions
+    1-4) give the same feature for both, so the network cannot know which side to dodge to; the
+    positional, flattened feature differs."""
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(3)
+    fmap_d = torch.rand(2, 576, 2, 2, generator=g)  # what the backbones would output at 64 px
+    fmap_e = torch.rand(2, 576, 2, 2, generator=g)
+    features = {}
+    for pooling, positional in (("mean", False), ("flatten", True)):
+        net = StudentNet(StudentConfig(variant=variant, image_size_px=S, pooling=pooling, positional=positional)).eval()
+        net.depth_backbone = torch.nn.Identity()
+        if net.event_backbone is not None:
+            net.event_backbone = torch.nn.Identity()
+        with torch.no_grad():
+            features[pooling] = (net.fused_feature(fmap_d, fmap_e), net.fused_feature(fmap_d.flip(-1), fmap_e.flip(-1)))
+    same, mirrored = features["mean"]
+    assert torch.allclose(same, mirrored, atol=1e-5)
+    same, mirrored = features["flatten"]
+    assert (same - mirrored).abs().max() > 1e-2
+    assert same.shape == (2, 4 * 128)  # 2 x 2 tokens of attn_dim 128, in order
+
+
+def test_that_a_checkpoint_from_before_the_pooling_field_loads_as_averaged_tokens(tmp_path):
+    from policy.export import load_student
+
+    torch.manual_seed(0)
+    old = StudentNet(StudentConfig(image_size_px=S, pooling="mean", positional=False)).eval()
+    cfg = old.cfg.to_dict()
+    del cfg["pooling"], cfg["positional"]
+    torch.save({"model": old.state_dict(), "model_config": cfg}, tmp_path / "old.pt")
+    loaded = load_student(tmp_path / "old.pt")
+    assert (loaded.cfg.pooling, loaded.cfg.positional) == ("mean", False)
+    x = _inputs()
+    assert torch.allclose(loaded(*x), old(*x), atol=1e-6)
+    with pytest.raises(ValueError, match="pooling must be"):
+        StudentConfig(pooling="max")
