@@ -10,9 +10,10 @@ predicted direction away from obstacles the expert's label alone would not expla
 
 A path that enters an obstacle has distance 0 (decision, session 5): the signed segment
 distance is clamped at 0, so the penalty is at most 2, its value at contact. Unclamped,
-2·e^(−3d) grows without bound inside an obstacle: on ``data/cpu_xy`` the expert's own labels
-reached 113 (their 1 s straight path runs through a sphere in 9–16 % of the samples, though
-the expert's curved path does not), and those few samples swamped the imitation term.
+2·e^(−3d) grows without bound inside an obstacle: on the training split of ``data/cpu_xy`` the
+expert's own labels reached 113.5, because their 1 s straight path enters an obstacle in 11.9 %
+of the samples, though the expert's curved path does not. Those few samples swamped the
+imitation term (``tools/label_penalty.py`` prints both figures).
 """
 from __future__ import annotations
 

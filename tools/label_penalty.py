@@ -4,7 +4,10 @@
 For the training and validation splits of ``tools/train`` (by scene, the same seed): the
 velocity MSE of a constant prediction (the mean label) and of flying straight, and the penalty
 term (``policy.loss``) of the labels and of flying straight for several path horizons. A penalty
-the labels themselves pay is a term the network cannot lower by imitating the expert.
+the labels themselves pay is a term the network cannot lower by imitating the expert. The last
+two columns: the share of label paths that enter an obstacle (signed distance < 0, where the
+penalty is clamped at its contact value 2) and the largest penalty the unclamped formula
+2·e^(−3d) would give.
 
     .venv/bin/python tools/label_penalty.py --data data/cpu [--horizons 0.1,0.2,0.5,1.0]
 """
@@ -33,7 +36,7 @@ def main() -> int:
     manifest = load_manifest(a.data, image_size_px=a.size)
     train_names, val_names = split_by_scene(manifest.shards, defaults.val_fraction, defaults.seed)
     shards = load_shards(manifest)
-    print(f"{'split':6} {'n':>6} {'MSE const':>9} {'MSE straight':>12} {'horizon s':>9} {'penalty labels':>14} {'penalty straight':>16}")
+    print(f"{'split':6} {'n':>6} {'MSE const':>9} {'MSE straight':>12} {'horizon s':>9} {'penalty labels':>14} {'penalty straight':>16} {'labels enter':>12} {'unclamped max':>13}")
     for split, names in (("train", train_names), ("val", val_names)):
         data = _Arrays({n: shards[n] for n in names if n in shards})
         if len(data) == 0:
@@ -44,9 +47,12 @@ def main() -> int:
         mse_const = ((label - label.mean(0)) ** 2).sum(1).mean().item()
         mse_straight = ((label - straight) ** 2).sum(1).mean().item()
         for h in (float(x) for x in a.horizons.split(",")):
-            pen_label = penalty(path_obstacle_distance(label, v_set, obs, horizon_s=h)).mean().item()
+            d_label = path_obstacle_distance(label, v_set, obs, horizon_s=h)
+            pen_label = penalty(d_label).mean().item()
+            enter = (d_label < 0).float().mean().item()
+            unclamped = 2.0 * torch.exp(-3.0 * d_label.min()).item()
             pen_straight = penalty(path_obstacle_distance(straight, v_set, obs, horizon_s=h)).mean().item()
-            print(f"{split:6} {len(data):6d} {mse_const:9.4f} {mse_straight:12.4f} {h:9.2f} {pen_label:14.3f} {pen_straight:16.3f}")
+            print(f"{split:6} {len(data):6d} {mse_const:9.4f} {mse_straight:12.4f} {h:9.2f} {pen_label:14.3f} {pen_straight:16.3f} {100 * enter:11.1f}% {unclamped:13.1f}")
     return 0
 
 

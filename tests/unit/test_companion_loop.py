@@ -64,6 +64,9 @@ def test_that_the_policy_runs_once_per_frame_and_a_resend_repeats_its_command(mo
     f1, f2 = _frame(1, 9_990_000, rng), _frame(2, 10_000_000, rng)
     comp._send(time.monotonic(), f1)
     comp._send(time.monotonic(), f1)  # no new frame within the period: the keep-alive resend
+    # the vehicle has turned by the next frame: a new state through the state MLP (a random-init
+    # backbone at 32 px barely tells two noise images apart, so the images alone need not differ)
+    link.tel.vel_ned_m_s = (3.0, 2.5, 0.0)
     comp._send(time.monotonic(), f2)
     assert len(calls) == 2 and calls[0] is f1.depth and calls[1] is f2.depth
     (s1, *v1), (s1b, *v1b), (s2, *v2) = link.sent

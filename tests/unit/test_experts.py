@@ -160,7 +160,10 @@ def test_that_the_registry_builds_policies_by_name_and_refuses_unknown_options()
     assert paper.cfg.phi_max_rad == math.pi / 15 and paper.cfg.axis == "course" and paper.cfg.radius_m is None
     f = paper.cfg.feasibility
     assert f.lookahead_min_m == 0.0 and f.lookahead_time_s == 0.0 and f.lookahead_max_m == math.inf
-    assert f.trapped_speed_factor == 1.0 and set(SPS_PRESETS) == {"paper"}
+    assert f.trapped_speed_factor == 1.0 and set(SPS_PRESETS) == {"paper", "student_xy"}
+    # the student's labeller: left/right at the course altitude, a wider cone
+    xy = make_policy("sps", preset="student_xy")
+    assert (xy.cfg.directions, xy.cfg.phi_max_rad, xy.cfg.n_per_direction) == ("xy", 1.3, 12)
     assert make_policy("sps", preset="paper", phi_max_rad=0.3).cfg.phi_max_rad == 0.3
     assert make_policy("sps").cfg.phi_max_rad == PHI_MAX_DEFAULT == math.pi / 6
     with pytest.raises(ValueError, match="preset"):

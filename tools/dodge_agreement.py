@@ -1,0 +1,58 @@
+#!/usr/bin/env python3
+"""Does a student checkpoint dodge the way its labels do? On the validation split of ``tools/train``.
+
+For every 3rd validation sample: the share of samples where the predicted lateral (y) component
+has the sign of the label's, and the mean |y| of both, by the label's |y|; then the correlation
+of predicted and label y per speed. A network that cannot tell left from right scores about
+0.5 sign agreement; one that averages "left" and "right" shrinks its |y|.
+
+    .venv/bin/python tools/dodge_agreement.py --data data/cpu_xy --checkpoint runs/cpu_xy/e9.pt
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from policy.dataset import load_manifest, load_shards  # noqa: E402
+from policy.export import load_student  # noqa: E402
+from policy.train import TrainConfig, _Arrays, split_by_scene  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, required=True)
+    ap.add_argument("--checkpoint", type=Path, required=True)
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    net = load_student(a.checkpoint)
+    defaults = TrainConfig(dataset_dir=a.data, out_dir=Path("."))
+    manifest = load_manifest(a.data, image_size_px=net.cfg.image_size_px)
+    _, val = split_by_scene(manifest.shards, defaults.val_fraction, defaults.seed)
+    data = _Arrays(load_shards(manifest, names=val))
+    idx = np.arange(0, len(data), 3)
+    preds = []
+    with torch.no_grad():
+        for i in range(0, len(idx), 64):
+            d, b, st, *_ = data.batch(idx[i:i + 64], None, torch.device("cpu"))
+            preds.append(net(d, b, st).numpy())
+    pred, label, speed = np.concatenate(preds), data.label[idx], data.meta[idx, 3]
+    print(f"{'|label y|':>12} {'n':>6} {'sign agrees':>11} {'mean |pred y|':>13} {'mean |label y|':>14}")
+    for lo, hi in ((0.0, 0.2), (0.2, 0.5), (0.5, 1.01)):
+        sel = (np.abs(label[:, 1]) >= lo) & (np.abs(label[:, 1]) < hi)
+        agree = float(np.mean(np.sign(pred[sel, 1]) == np.sign(label[sel, 1])))
+        print(f"{f'[{lo}, {hi:.1f})':>12} {int(sel.sum()):6d} {agree:11.2f} {np.abs(pred[sel, 1]).mean():13.2f} "
+              f"{np.abs(label[sel, 1]).mean():14.2f}")
+    for v in np.unique(speed):
+        s = speed == v
+        print(f"{v:g} m/s: corr(pred y, label y) = {np.corrcoef(pred[s, 1], label[s, 1])[0, 1]:.3f} (n = {int(s.sum())})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
