@@ -13,12 +13,13 @@ the expert labels every state it visits; the shards join the same dataset under 
 (``..._dagger``). One call is one DAgger round: collect, train on the aggregate, export, repeat.
 
 The labelling expert flies in the student's action space (decision, session 5): the student
-outputs a unit *xy* velocity and the altitude is held, so the expert is SPS with
-``directions="xy"`` (left/right only, course altitude held; SPS preset ``student_xy``, which
-also widens the cone to 1.3 rad) by default (``CollectConfig.expert_directions``). An expert that dodges a sphere by climbing over it gives
-an xy label of "straight on" in front of that sphere, which the student, who cannot climb,
-cannot use: sessions 1-4 collected such labels from the 3-D grid expert. ``"paper"`` keeps
-the expert's own 3-D sampling (the only choice for ``grid`` and ``vitfly``, which have no xy mode).
+outputs a unit *xy* velocity and the altitude is held, so by default
+(``CollectConfig.expert_directions = "xy"``) the expert is SPS preset ``student_xy``:
+left/right only, course altitude held, a 1.3 rad cone. An expert that dodges a sphere by
+climbing over it gives an xy label of "straight on" in front of that sphere, which the student,
+who cannot climb, cannot use: sessions 1-4 collected such labels from the 3-D grid expert.
+``"paper"`` keeps the expert's own 3-D sampling (default SPS, not the paper-literal SPS preset;
+the only choice for ``grid`` and ``vitfly``, which have no xy mode).
 """
 from __future__ import annotations
 
@@ -197,7 +198,8 @@ def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = 
     def commit(res) -> None:
         job, tmp, n, files, outcome = res
         info = {"scene": job.scene, "split": "train", "speed_m_s": job.speed_m_s, "repeat": job.repeat,
-                "policy": cfg.expert, "expert_directions": cfg.expert_directions, "driver": str(cfg.dagger_model) if job.dagger else cfg.expert, "outcome": outcome}
+                "policy": cfg.expert, "expert_directions": cfg.expert_directions,
+                "driver": str(cfg.dagger_model) if job.dagger else cfg.expert, "outcome": outcome}
         manifest.commit(job.name, Path(tmp), n, files, info)
         bar.update(1)
 

@@ -15,9 +15,12 @@ positional embedding per backbone is added to its tokens before the attention
 (``positional``), and the fused tokens are flattened in token order, not averaged
 (``pooling="flatten"``). Sessions 1-4 averaged them without positions (``pooling="mean"``,
 ``positional=False``): the pooled feature could not tell left from right, and the network's
-validation error stayed at that of a constant prediction. Variants (``StudentConfig.variant``): ``fusion`` (both paths, summed), ``depth2event``,
+validation error stayed at that of a constant prediction.
+
+Variants (``StudentConfig.variant``): ``fusion`` (both paths, summed), ``depth2event``,
 ``event2depth`` (one path), ``depth_only``/``event_only`` (one backbone, its projected tokens
-pooled; the other input is accepted and ignored, so every variant has the same I/O signature).
+pooled as ``pooling`` says; the other input is accepted and ignored, so every variant has the
+same I/O signature).
 ImageNet weights load from a local torchvision MobileNet-V3-Small state-dict file; nothing is
 downloaded.
 """
@@ -122,14 +125,19 @@ class StudentNet(nn.Module):
         self.depth2event = CrossAttention(BACKBONE_CHANNELS, d) if cfg.variant in ("fusion", "depth2event") else None
         self.event2depth = CrossAttention(BACKBONE_CHANNELS, d) if cfg.variant in ("fusion", "event2depth") else None
         self.single_proj = nn.Linear(BACKBONE_CHANNELS, d) if cfg.variant in ("depth_only", "event_only") else None
-        pos = lambda used: nn.Parameter(torch.randn(1, cfg.n_tokens, BACKBONE_CHANNELS) * 0.02) if used and cfg.positional else None  # noqa: E731
-        self.depth_pos, self.event_pos = pos(cfg.uses_depth), pos(cfg.uses_events)
+        self.depth_pos = self._positional(cfg) if cfg.uses_depth else None
+        self.event_pos = self._positional(cfg) if cfg.uses_events else None
         mask = torch.zeros(cfg.state_dim)
         mask[list(i for i in STATE_INPUTS[cfg.state_inputs] if i < cfg.state_dim)] = 1.0
         self.register_buffer("state_mask", mask, persistent=False)
         self.state_mlp = nn.Sequential(nn.Linear(cfg.state_dim, cfg.state_hidden), nn.ReLU(), nn.Linear(cfg.state_hidden, cfg.state_hidden), nn.ReLU())
         self.head = nn.Sequential(nn.Linear(cfg.fused_dim + cfg.state_hidden, cfg.head_hidden), nn.ReLU(),
                                   nn.Linear(cfg.head_hidden, 2))
+
+    @staticmethod
+    def _positional(cfg: StudentConfig) -> nn.Parameter | None:
+        """(1, T, 576) learned positional embedding, ViT-style small init; None without ``positional``."""
+        return nn.Parameter(torch.randn(1, cfg.n_tokens, BACKBONE_CHANNELS) * 0.02) if cfg.positional else None
 
     @staticmethod
     def _tokens(backbone: nn.Module, img: Tensor, pos: Tensor | None) -> Tensor:

@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterable
 
 from tqdm import tqdm
 
-__all__ = ["FlightSpec", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells"]
+__all__ = ["FlightSpec", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells", "cell_results"]
 
 
 @dataclass(frozen=True)
@@ -64,17 +64,26 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     return max(0.0, mid - half), min(1.0, mid + half)
 
 
+def cell_results(specs: Iterable[FlightSpec], results: Iterable[dict[str, Any]],
+                 label: Callable[[FlightSpec], str] = lambda s: s.policy
+                 ) -> dict[tuple[str, str, float], list[dict[str, Any]]]:
+    """(label, scene kind, speed) -> the results of that cell, from specs and their results in
+    the same order (``run_sweep(...).results``)."""
+    cells: dict[tuple[str, str, float], list[dict[str, Any]]] = {}
+    for spec, r in zip(specs, results):
+        cells.setdefault((label(spec), spec.scene.split(":")[0], spec.speed_m_s), []).append(r)
+    return cells
+
+
 def success_cells(specs: Iterable[FlightSpec], results: Iterable[dict[str, Any]],
                   label: Callable[[FlightSpec], str] = lambda s: s.policy
                   ) -> dict[tuple[str, str, float], tuple[int, int, float, float]]:
-    """(label, scene kind, speed) -> (successes, flights, Wilson low, high), from specs and
-    their results in the same order (``run_sweep(...).results``)."""
-    counts: dict[tuple[str, str, float], list[int]] = {}
-    for spec, r in zip(specs, results):
-        c = counts.setdefault((label(spec), spec.scene.split(":")[0], spec.speed_m_s), [0, 0])
-        c[0] += r.get("outcome") == "success"
-        c[1] += 1
-    return {k: (ok, n, *wilson_interval(ok, n)) for k, (ok, n) in counts.items()}
+    """(label, scene kind, speed) -> (successes, flights, Wilson low, high)."""
+    out = {}
+    for k, rs in cell_results(specs, results, label).items():
+        ok = sum(r.get("outcome") == "success" for r in rs)
+        out[k] = (ok, len(rs), *wilson_interval(ok, len(rs)))
+    return out
 
 
 def load_results(path: Path) -> list[dict[str, Any]]:

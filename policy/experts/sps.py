@@ -40,8 +40,8 @@ SPS_PRESETS: dict[str, dict] = {
                   lookahead_max_m=math.inf, trapped_speed_factor=1.0, relax_horizon=False),
     # the labeller of the xy-only student (policy.collect): left/right only at the course altitude,
     # with a wider cone, since a held altitude leaves only the sides to dodge to. On 20 validation
-    # seeds at 5 m/s it reached the goal in 18 (static) and 16 (mixed) flights, against 12 and 11
-    # with the default 30° cone and 8 samples (policy/experts/README.md)
+    # seeds at 5 m/s it reached the goal in 18 (static) and 16 (mixed) flights (policy/experts/README.md);
+    # the default 30° cone in xy did worse in a session-5 development sweep
     "student_xy": dict(directions="xy", phi_max_rad=1.3, n_per_direction=12),
 }
 
