@@ -14,13 +14,21 @@ distance is clamped at 0, so the penalty is at most 2, its value at contact. Unc
 expert's own labels reached 113.5, because their 1 s straight path enters an obstacle in 11.9 %
 of the samples, though the expert's curved path does not. Those few samples swamped the
 imitation term (``tools/label_penalty.py`` prints both figures).
+
+The heading classifier (``StudentConfig.head="bins"``, :func:`binned_imitation_loss`) keeps the
+0.7 / 0.3 split with each term in its classification form (decision, session 6): the imitation
+term is the cross-entropy against the label's heading spread over the bins as a Gaussian of one
+bin's width (a label between bins, or one bin off, is nearly right, not wrong), and the penalty
+is its expectation under the predicted distribution, Σ_k p_k · penalty(d_k), with d_k the
+distance of bin k's straight path; it pushes probability off the headings that enter an
+obstacle. The velocity MSE of the decoded direction is still returned for the metrics.
 """
 from __future__ import annotations
 
 import torch
 from torch import Tensor
 
-__all__ = ["penalty", "path_obstacle_distance", "imitation_loss", "W_VELOCITY", "W_PENALTY"]
+__all__ = ["penalty", "path_obstacle_distance", "imitation_loss", "binned_imitation_loss", "W_VELOCITY", "W_PENALTY"]
 
 W_VELOCITY = 0.7
 W_PENALTY = 0.3
@@ -53,3 +61,24 @@ def imitation_loss(pred_unit_xy: Tensor, label_unit_xy: Tensor, v_set_m_s: Tenso
     vel = ((label_unit_xy - pred_unit_xy) ** 2).sum(dim=1).mean()
     pen = penalty(path_obstacle_distance(pred_unit_xy, v_set_m_s, obstacles, horizon_s)).mean()
     return W_VELOCITY * vel + w_penalty * pen, vel, pen
+
+
+def binned_imitation_loss(logits: Tensor, decoded_unit_xy: Tensor, bin_angles_rad: Tensor, label_unit_xy: Tensor,
+                          v_set_m_s: Tensor, obstacles: Tensor, horizon_s: float = 1.0,
+                          w_penalty: float = W_PENALTY) -> tuple[Tensor, Tensor, Tensor]:
+    """logits (B,K) over headings ``bin_angles_rad`` (K,); decoded_unit_xy (B,2) the network's
+    output. Returns (total, velocity MSE of the decoded direction, expected penalty), batch means;
+    total = 0.7 × cross-entropy + ``w_penalty`` × expected penalty (module docstring)."""
+    b, k = logits.shape
+    width = (bin_angles_rad[1] - bin_angles_rad[0]).abs()
+    heading = torch.atan2(label_unit_xy[:, 1], label_unit_xy[:, 0]).clamp(bin_angles_rad[0], bin_angles_rad[-1])
+    target = torch.softmax(-0.5 * ((bin_angles_rad.unsqueeze(0) - heading.unsqueeze(1)) / width) ** 2, dim=1)
+    logp = torch.log_softmax(logits, dim=1)
+    ce = -(target * logp).sum(dim=1).mean()
+    with torch.no_grad():  # each bin's straight path: (B·K, 2) directions against the sample's obstacles
+        dirs = torch.stack([torch.cos(bin_angles_rad), torch.sin(bin_angles_rad)], dim=1).repeat(b, 1)
+        d = path_obstacle_distance(dirs, v_set_m_s.repeat_interleave(k), obstacles.repeat_interleave(k, dim=0), horizon_s)
+        pen_k = penalty(d).view(b, k)
+    pen = (logp.exp() * pen_k).sum(dim=1).mean()
+    vel = ((label_unit_xy - decoded_unit_xy) ** 2).sum(dim=1).mean()
+    return W_VELOCITY * ce + w_penalty * pen, vel.detach(), pen

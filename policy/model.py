@@ -7,6 +7,7 @@
         F_fusion = depth2event + event2depth, flattened in token order ─► (B, 49·d_attn) ──┤
     state (B, STATE_DIM) ─ MLP ─► (B, state_hidden) ──────────────── concat ──────────────┘
         head MLP ─► (B, 2) ─ normalise ─► unit xy velocity (vx² + vy² = 1), scaled by v_set outside.
+        (head="bins": head MLP ─► (B, n_bins) heading logits ─ decode ─► unit xy velocity)
 
 Decisions: scaled dot-product attention over the 7×7 spatial tokens with learned Q/K/V projections
 to ``attn_dim`` (the paper gives the softmax form, not the projections); one head. Where an
@@ -21,6 +22,17 @@ Variants (``StudentConfig.variant``): ``fusion`` (both paths, summed), ``depth2e
 ``event2depth`` (one path), ``depth_only``/``event_only`` (one backbone, its projected tokens
 pooled as ``pooling`` says; the other input is accepted and ignored, so every variant has the
 same I/O signature).
+Output head (``StudentConfig.head``): ``"regression"`` is the paper's, two numbers normalised to a
+unit xy vector. ``"bins"`` (decision, session 6) scores ``n_bins`` headings evenly spaced over
+±``bin_max_rad`` about the course axis, the xy labeller's own candidate set (SPS preset
+``student_xy``: 12 samples per side from 0 to 1.3 rad, 23 headings), and decodes the heading of
+the most likely bin, refined by the probability-weighted mean over it and its two neighbours,
+to the same unit xy vector. Why: where the expert dodges left in one scene and right in a
+nearly equal one, a regressed direction is their average, straight on; the sign of the
+regressed dodge agreed with the label's in only 69 % of the big dodges on validation
+(``tools/dodge_agreement.py``), and its size was a third of the label's. A classifier picks
+one mode. The I/O signature and the ONNX output (``velocity_xy``) are the same for both heads.
+
 ImageNet weights load from a local torchvision MobileNet-V3-Small state-dict file; nothing is
 downloaded.
 """
@@ -37,9 +49,10 @@ from torchvision.models import mobilenet_v3_small
 
 from policy.features import STATE_DIM
 
-__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "STATE_INPUTS", "load_backbone_weights"]
+__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "load_backbone_weights"]
 
 VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
+HEADS = ("regression", "bins")
 STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8)}  # feature indices kept
 BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
 
@@ -62,8 +75,16 @@ class StudentConfig:
     state_inputs: str = "full"
     pooling: str = "flatten"  # "flatten": fused tokens in order (B, T·d); "mean": averaged (B, d), sessions 1-4
     positional: bool = True  # learned positional embedding added to each backbone's tokens
+    head: str = "regression"  # "regression" (paper): 2 outputs normalised; "bins": heading classifier (docstring)
+    n_bins: int = 23  # head="bins": headings evenly spaced over [-bin_max_rad, bin_max_rad]
+    bin_max_rad: float = 1.3  # the xy labeller's cone (policy.experts.sps SPS_PRESETS["student_xy"])
 
     def __post_init__(self) -> None:
+        if self.head not in HEADS:
+            raise ValueError(f"head must be one of {', '.join(HEADS)}, got {self.head!r}")
+        if self.head == "bins" and not (self.n_bins >= 3 and self.n_bins % 2 == 1 and 0 < self.bin_max_rad < math.pi):
+            raise ValueError(f"head='bins' needs an odd n_bins >= 3 (one bin straight on) and 0 < bin_max_rad < pi, "
+                             f"got n_bins={self.n_bins}, bin_max_rad={self.bin_max_rad}")
         if self.pooling not in ("flatten", "mean"):
             raise ValueError(f"pooling must be 'flatten' or 'mean', got {self.pooling!r}")
         if self.state_inputs not in STATE_INPUTS:
@@ -84,6 +105,14 @@ class StudentConfig:
     @property
     def n_tokens(self) -> int:
         return (self.image_size_px // 32) ** 2
+
+    @property
+    def head_outputs(self) -> int:
+        return self.n_bins if self.head == "bins" else 2
+
+    def bin_angles_rad(self) -> Tensor:
+        """(n_bins,) headings of the bins, from -bin_max_rad (left of the course axis in NED: -y) up."""
+        return torch.linspace(-self.bin_max_rad, self.bin_max_rad, self.n_bins)
 
     @property
     def fused_dim(self) -> int:
@@ -132,7 +161,8 @@ class StudentNet(nn.Module):
         self.register_buffer("state_mask", mask, persistent=False)
         self.state_mlp = nn.Sequential(nn.Linear(cfg.state_dim, cfg.state_hidden), nn.ReLU(), nn.Linear(cfg.state_hidden, cfg.state_hidden), nn.ReLU())
         self.head = nn.Sequential(nn.Linear(cfg.fused_dim + cfg.state_hidden, cfg.head_hidden), nn.ReLU(),
-                                  nn.Linear(cfg.head_hidden, 2))
+                                  nn.Linear(cfg.head_hidden, cfg.head_outputs))
+        self.register_buffer("bin_angles", cfg.bin_angles_rad(), persistent=False)
 
     @staticmethod
     def _positional(cfg: StudentConfig) -> nn.Parameter | None:
@@ -165,6 +195,24 @@ class StudentNet(nn.Module):
 
     def forward(self, depth: Tensor, bem: Tensor, state: Tensor) -> Tensor:
         """depth, bem: (B,3,S,S) in [0,1]; state: (B, STATE_DIM) -> unit xy velocity (B, 2)."""
+        out = self.head_output(depth, bem, state)
+        if self.cfg.head == "bins":
+            return self.decode_bins(out)
+        return F.normalize(out, dim=1, eps=1e-6)
+
+    def decode_bins(self, logits: Tensor) -> Tensor:
+        """(B, n_bins) logits -> unit xy (B, 2): the most likely bin's heading, refined by the
+        probability-weighted mean heading over it and its two neighbours (one mode, never an
+        average of a left and a right dodge)."""
+        p = torch.softmax(logits, dim=1)  # (B, K)
+        k = torch.arange(self.cfg.n_bins, device=logits.device)
+        near = ((k.unsqueeze(0) - logits.argmax(dim=1, keepdim=True)).abs() <= 1).to(p.dtype)  # (B, K)
+        w = p * near
+        heading = (w * self.bin_angles).sum(dim=1) / w.sum(dim=1)  # (B,)
+        return torch.stack([torch.cos(heading), torch.sin(heading)], dim=1)
+
+    def head_output(self, depth: Tensor, bem: Tensor, state: Tensor) -> Tensor:
+        """The head's raw output: (B, 2) before normalising, or (B, n_bins) logits."""
         s = self.cfg.image_size_px
         for name, t in (() if torch.jit.is_tracing() else (("depth", depth), ("bem", bem))):
             if t.ndim != 4 or tuple(t.shape[1:]) != (3, s, s):
@@ -172,8 +220,7 @@ class StudentNet(nn.Module):
         if not torch.jit.is_tracing() and (state.ndim != 2 or state.shape[1] != self.cfg.state_dim):
             raise ValueError(f"state must have shape (B, {self.cfg.state_dim}), got {tuple(state.shape)}")
         x = torch.cat([self.fused_feature(depth, bem), self.state_mlp(state * self.state_mask)], dim=1)
-        out = self.head(x)  # (B, 2)
-        return F.normalize(out, dim=1, eps=1e-6)
+        return self.head(x)  # (B, head_outputs)
 
 
 def load_backbone_weights(model: StudentNet, path: str | Path) -> int:

@@ -11,7 +11,10 @@ to repeat its own motion (0 of 20 validation flights, no farther than flying str
 
 Outputs in ``out_dir``: ``checkpoint.pt`` (model, optimiser, epoch, RNG states; rewritten
 atomically each epoch; ``resume=True`` continues from it), ``best.pt`` (lowest validation loss),
-``metrics.csv`` (one row per epoch) and ``loss_curve.png``.
+``metrics.csv`` (one row per epoch) and ``loss_curve.png``; with ``keep_epochs`` also
+``epoch_NNN.pt`` for each epoch (validation loss is not closed-loop success: pick among them by
+flying, ``tools/evaluate --split val``). ``init_from`` starts the model from another run's
+tensors where name and shape match (a new head on trained backbones).
 """
 from __future__ import annotations
 
@@ -28,10 +31,10 @@ import torch
 from tqdm import tqdm
 
 from policy.dataset import load_manifest, load_shards
-from policy.loss import imitation_loss
+from policy.loss import binned_imitation_loss, imitation_loss
 from policy.model import StudentConfig, StudentNet, load_backbone_weights
 
-__all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene"]
+__all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene", "init_from_checkpoint"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +55,8 @@ class TrainConfig:
     num_threads: int | None = None
     penalty_horizon_s: float = 1.0  # the predicted path the loss's penalty term checks (policy.loss)
     penalty_weight: float = 0.3  # the paper's 0.3
+    init_from: Path | None = None  # a checkpoint whose tensors of matching name and shape start the model (fine-tuning)
+    keep_epochs: bool = False  # also keep each epoch's weights as epoch_NNN.pt (closed-loop checkpoint choice)
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
@@ -120,6 +125,35 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def _loss(model: StudentNet, d, b, st, lab, obs, vset, cfg: TrainConfig, amp: bool = False):
+    """(total, velocity MSE, penalty) of one batch, in the form the model's head calls for (policy.loss)."""
+    with torch.autocast(device_type=d.device.type, dtype=torch.float16, enabled=amp):
+        out = model.head_output(d, b, st)
+    out = out.float()
+    if model.cfg.head == "bins":
+        return binned_imitation_loss(out, model.decode_bins(out), model.bin_angles, lab, vset, obs,
+                                     cfg.penalty_horizon_s, cfg.penalty_weight)
+    pred = torch.nn.functional.normalize(out, dim=1, eps=1e-6)
+    return imitation_loss(pred, lab, vset, obs, cfg.penalty_horizon_s, cfg.penalty_weight)
+
+
+def init_from_checkpoint(model: StudentNet, path: Path) -> tuple[int, int]:
+    """Copy a checkpoint's tensors into ``model`` where name and shape match (e.g. a regression
+    student's backbones and attention into a bins student). Returns (copied, of the model's)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"--init-from checkpoint not found: {path}")
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(ck, dict) or "model" not in ck:
+        raise ValueError(f"{path}: not a fusionfly student checkpoint (no 'model' state dict)")
+    own = model.state_dict()
+    take = {k: v for k, v in ck["model"].items() if k in own and own[k].shape == v.shape}
+    if not take:
+        raise ValueError(f"{path}: no tensor matches the model by name and shape")
+    model.load_state_dict(take, strict=False)
+    return len(take), len(own)
+
+
 def _evaluate(model, data: _Arrays, cfg: TrainConfig, device) -> tuple[float, float, float]:
     if len(data) == 0:
         return math.nan, math.nan, math.nan
@@ -129,7 +163,7 @@ def _evaluate(model, data: _Arrays, cfg: TrainConfig, device) -> tuple[float, fl
         for i in range(0, len(data), cfg.batch_size):
             idx = np.arange(i, min(i + cfg.batch_size, len(data)))
             d, b, st, lab, obs, vset = data.batch(idx, None, device)
-            t, v, p = imitation_loss(model(d, b, st).float(), lab, vset, obs, cfg.penalty_horizon_s, cfg.penalty_weight)
+            t, v, p = _loss(model, d, b, st, lab, obs, vset, cfg)
             n = len(idx)
             tot, vel, pen = tot + t.item() * n, vel + v.item() * n, pen + p.item() * n
     return tot / len(data), vel / len(data), pen / len(data)
@@ -180,6 +214,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     model = StudentNet(cfg.model).to(device)
     if cfg.backbone_weights is not None:
         load_backbone_weights(model, cfg.backbone_weights)
+    if cfg.init_from is not None and not (resume and (out / "checkpoint.pt").exists()):
+        n, of = init_from_checkpoint(model, cfg.init_from)
+        if progress:
+            print(f"initialised {n} of {of} tensors from {cfg.init_from}", flush=True)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     amp = device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=amp)
@@ -212,9 +250,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             idx = np.sort(order[step * cfg.batch_size:(step + 1) * cfg.batch_size])
             flip = rng.random(len(idx)) < 0.5 if cfg.flip_augment else None
             d, b, st, lab, obs, vset = tr.batch(idx, flip, device)
-            with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=amp):
-                pred = model(d, b, st)
-            loss, _, _ = imitation_loss(pred.float(), lab, vset, obs, cfg.penalty_horizon_s, cfg.penalty_weight)
+            loss, _, _ = _loss(model, d, b, st, lab, obs, vset, cfg, amp)
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.step(opt)
@@ -234,6 +270,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         if score < best:
             best = score
             _save_atomic({"model": model.state_dict(), "model_config": cfg.model.to_dict(), "epoch": epoch + 1}, out / "best.pt")
+        if cfg.keep_epochs:
+            _save_atomic({"model": model.state_dict(), "model_config": cfg.model.to_dict(), "epoch": epoch + 1},
+                         out / f"epoch_{epoch + 1:03d}.pt")
         _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1, "best_val": best,
                       "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
                       "model_config": cfg.model.to_dict()}, ckpt_path)
