@@ -77,7 +77,9 @@ class Companion:
     def _policy_velocity(self, frame) -> tuple[float, float] | None:
         tel = self.link.tel
         alt = -tel.pos_ned_m[2]
-        feats = state_features(tel.vel_ned_m_s, tel.q_frd_to_ned, self.cfg.speed_m_s, alt, self.cfg.course_alt_m)
+        # course y = local-NED y: the course's centre line runs along +x through the start (home)
+        feats = state_features(tel.vel_ned_m_s, tel.q_frd_to_ned, self.cfg.speed_m_s, alt, self.cfg.course_alt_m,
+                               tel.pos_ned_m[1])[:self.runtime.state_dim]  # a model takes its first n features
         t0 = time.process_time()
         try:
             vx, vy = self.runtime.velocity_command(frame.depth, frame.bem, feats, self.cfg.speed_m_s)

@@ -152,7 +152,7 @@ class _Recorder:
         f = obs.frame
         self.writer.add(
             f.net_depth[0], f.net_bem[0],
-            state_features(st.vel_ned_m_s, st.q_frd_to_ned, obs.v_set_m_s, -st.pos_ned_m[2], obs.hold_alt_m),
+            state_features(st.vel_ned_m_s, st.q_frd_to_ned, obs.v_set_m_s, -st.pos_ned_m[2], obs.hold_alt_m, st.pos_ned_m[1]),
             label, nearest_obstacles(self.scene, st.pos_ned_m, obs.t_s, self.k),
             np.array([obs.t_s, st.pos_ned_m[0], st.pos_ned_m[1], obs.v_set_m_s], np.float32),
         )

@@ -3,11 +3,13 @@
 Layout (``schema_version`` 1)::
 
     DATASET/manifest.json          {"schema_version": 1, "image_size_px": S, "k_obstacles": K,
-                                    "state_dim": 9, "shards": [{"name", "n", "scene", "split",
+                                    "state_dim": 10, "shards": [{"name", "n", "scene", "split",
                                     "speed_m_s", "policy", "outcome", "files": {name: sha256}}]}
     DATASET/<name>/depth.npy       (N, S, S) float16   network depth, normalised to [0, 1]
     DATASET/<name>/bem.npy         (N, S, S) uint8     network BEM in {0, 1}
-    DATASET/<name>/state.npy       (N, 9)    float32   policy.features.state_features
+    DATASET/<name>/state.npy       (N, 10)   float32   policy.features.state_features (shards from
+                                                       before session 6 have 9 columns; load_shards
+                                                       appends column 9, course y / 10 m, from meta)
     DATASET/<name>/label.npy       (N, 2)    float32   expert unit xy velocity (NED)
     DATASET/<name>/obstacles.npy   (N, K, 5) float32   K nearest obstacles relative to the vehicle:
                                                        dx, dy, dz (NED m), radius m, kind (0 sphere,
@@ -33,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from policy.features import STATE_DIM
+from policy.features import COURSE_HALF_WIDTH_M, STATE_DIM
 
 __all__ = ["SCHEMA_VERSION", "ShardWriter", "Manifest", "load_manifest", "load_shards", "DatasetError", "FILES"]
 
@@ -119,6 +121,8 @@ class ShardWriter:
             raise DatasetError(f"images must be ({s}, {s}), got depth {depth.shape}, bem {bem.shape}")
         if obstacles.shape != (k, 5):
             raise DatasetError(f"obstacles must be ({k}, 5), got {obstacles.shape}")
+        if state.shape != (STATE_DIM,):
+            raise DatasetError(f"state must be ({STATE_DIM},) (policy.features.state_features), got {state.shape}")
         self.rows["depth"].append(depth.astype(np.float16))
         self.rows["bem"].append((bem != 0).astype(np.uint8))
         self.rows["state"].append(state.astype(np.float32))
@@ -165,5 +169,8 @@ def load_shards(manifest: Manifest, names: list[str] | None = None, verify: bool
         except (DatasetError, ValueError, OSError) as e:
             log.error("skipping corrupt shard %s: %s", shard["name"], e)
             continue
+        if arrays["state"].ndim == 2 and arrays["state"].shape[1] == 9 and STATE_DIM == 10:
+            y = arrays["meta"][:, 2:3] / COURSE_HALF_WIDTH_M  # feature 9 from the recorded y
+            arrays["state"] = np.concatenate([arrays["state"], y.astype(np.float32)], axis=1)
         out[shard["name"]] = arrays
     return out

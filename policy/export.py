@@ -1,6 +1,6 @@
 """Export a trained student to ONNX (opset 17) with its preprocessing contract, and check parity.
 
-Inputs ``depth``, ``bem`` (B,3,S,S) and ``state`` (B,STATE_DIM), output ``velocity_xy`` (B,2), a
+Inputs ``depth``, ``bem`` (B,3,S,S) and ``state`` (B, the model's state_dim), output ``velocity_xy`` (B,2), a
 dynamic batch axis, and metadata read by ``policy.runtime``. :func:`check_parity` runs torch and
 onnxruntime on the same inputs and returns the max absolute difference (the tools require
 <= 1e-4 on random and on recorded inputs).
@@ -17,7 +17,6 @@ import onnx
 import torch
 
 from perception.camera import DEFAULT_CAMERA
-from policy.features import STATE_DIM
 from policy.model import StudentConfig, StudentNet
 from policy.runtime import OnnxPolicyRuntime
 
@@ -40,7 +39,7 @@ def load_student(checkpoint: str | Path) -> StudentNet:
     return model.eval()
 
 
-def _preprocessing(size: int) -> dict:
+def _preprocessing(size: int, state_dim: int) -> dict:
     cam = DEFAULT_CAMERA
     return {
         "function": "perception.bem.network_input",
@@ -48,7 +47,7 @@ def _preprocessing(size: int) -> dict:
         "depth": f"metres clipped to [{cam.depth_min_m}, {cam.depth_max_m}], INTER_AREA resize, (d - min)/(max - min)",
         "bem": "1 where (#positive - #negative) != 0 over the control window, INTER_NEAREST resize",
         "channels": "single channel repeated to 3, channel-first float32",
-        "state": "policy.features.state_features (9 floats)",
+        "state": f"policy.features.state_features, the first {state_dim} floats",
         "output": "unit xy velocity in local NED; multiply by v_set",
     }
 
@@ -66,7 +65,7 @@ def export_onnx(model: StudentNet, path: str | Path, metadata: dict | None = Non
     path.parent.mkdir(parents=True, exist_ok=True)
     model = model.eval()
     s = model.cfg.image_size_px
-    args = (torch.rand(1, 3, s, s), torch.rand(1, 3, s, s), torch.rand(1, STATE_DIM))
+    args = (torch.rand(1, 3, s, s), torch.rand(1, 3, s, s), torch.rand(1, model.cfg.state_dim))
     tmp = path.with_suffix(".onnx.tmp")
     # The TorchScript exporter (dynamo=False): the torch.export one needs onnxscript, and this
     # static graph gains nothing from it. Its deprecation notice is expected, so it is silenced.
@@ -77,9 +76,9 @@ def export_onnx(model: StudentNet, path: str | Path, metadata: dict | None = Non
     meta = {
         "fusionfly.variant": model.cfg.variant,
         "fusionfly.image_size_px": str(s),
-        "fusionfly.state_dim": str(STATE_DIM),
+        "fusionfly.state_dim": str(model.cfg.state_dim),
         "fusionfly.model_config": json.dumps(model.cfg.to_dict()),
-        "fusionfly.preprocessing": json.dumps(_preprocessing(s)),
+        "fusionfly.preprocessing": json.dumps(_preprocessing(s, model.cfg.state_dim)),
         **{f"fusionfly.{k}": (v if isinstance(v, str) else json.dumps(v)) for k, v in (metadata or {}).items()},
     }
     for k, v in meta.items():

@@ -53,7 +53,7 @@ __all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "
 
 VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
 HEADS = ("regression", "bins")
-STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8)}  # feature indices kept
+STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8), "speed_alt_y": (7, 8, 9)}  # feature indices kept
 BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
 
 
@@ -66,8 +66,9 @@ class StudentConfig:
     state_hidden: int = 64
     head_hidden: int = 128
     # which state features reach the state MLP (the others are multiplied by 0 inside the
-    # network, so the input signature stays (B, STATE_DIM)): "full", or "speed_alt" = only
-    # v_set and the altitude error (policy.features 7, 8). Why: the velocity direction and the
+    # network, so the input signature stays (B, STATE_DIM)): "full", "speed_alt" = only
+    # v_set and the altitude error (policy.features 7, 8), or "speed_alt_y" = those and the
+    # lateral offset across the course (9; the presets since session 6, policy.features). Why: the velocity direction and the
     # attitude (the controller's tilt toward the current command) give away the expert's last
     # command; a student fed them learns to repeat its own motion and never starts a dodge in
     # closed loop (causal confusion). On data/cpu a linear fit of the label from the state alone

@@ -3,7 +3,7 @@
 The model file carries its contract in ONNX metadata (written by ``policy.export``):
 ``fusionfly.variant``, ``fusionfly.image_size_px``, ``fusionfly.state_dim``,
 ``fusionfly.preprocessing`` (JSON: depth clip range and normalisation, BEM encoding, channel
-repeat), and the inputs ``depth`` (B,3,S,S) float32, ``bem`` (B,3,S,S) float32, ``state`` (B,9)
+repeat), and the inputs ``depth`` (B,3,S,S) float32, ``bem`` (B,3,S,S) float32, ``state`` (B, state_dim)
 float32, output ``velocity_xy`` (B,2), a unit vector scaled by v_set here.
 This module imports numpy and onnxruntime only: the companion computer loads it.
 """

@@ -5,7 +5,8 @@ Presets (``PRESETS``):
   flights, 12 epochs, batch 32. Smaller resolution is the stated compromise.
 - ``paper``: 224×224 px, 1000 trajectories from 50 scenes, 60 epochs, batch 64; CUDA with mixed
   precision where a GPU exists.
-Both show the network only v_set and the altitude error of the state (``state_inputs="speed_alt"``,
+Both show the network only v_set, the altitude error and (since session 6) the lateral offset
+across the course of the state (``state_inputs="speed_alt_y"``,
 see :class:`policy.model.StudentConfig`): fed the velocity and attitude, the cpu student learned
 to repeat its own motion (0 of 20 validation flights, no farther than flying straight).
 
@@ -34,7 +35,7 @@ from policy.dataset import load_manifest, load_shards
 from policy.loss import binned_imitation_loss, imitation_loss
 from policy.model import StudentConfig, StudentNet, load_backbone_weights
 
-__all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene", "init_from_checkpoint"]
+__all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene", "init_from_checkpoint", "InMemorySamples"]
 
 
 @dataclass(frozen=True)
@@ -68,9 +69,9 @@ class TrainConfig:
 
 
 PRESETS = {
-    # both feed the network only v_set and the altitude error of the state (StudentConfig.state_inputs)
-    "cpu": dict(model=StudentConfig(image_size_px=96, state_inputs="speed_alt"), epochs=12, batch_size=32),
-    "paper": dict(model=StudentConfig(image_size_px=224, state_inputs="speed_alt"), epochs=60, batch_size=64),
+    # both feed the network only v_set, the altitude error and the course y of the state (StudentConfig.state_inputs)
+    "cpu": dict(model=StudentConfig(image_size_px=96, state_inputs="speed_alt_y"), epochs=12, batch_size=32),
+    "paper": dict(model=StudentConfig(image_size_px=224, state_inputs="speed_alt_y"), epochs=60, batch_size=64),
 }
 
 
@@ -87,7 +88,7 @@ def split_by_scene(shards: list[dict], val_fraction: float, seed: int) -> tuple[
     return train, val
 
 
-class _Arrays:
+class InMemorySamples:
     """Concatenated in-memory view of shards (N small enough for RAM at the training size)."""
 
     def __init__(self, shards: dict[str, dict[str, np.ndarray]]) -> None:
@@ -112,6 +113,8 @@ class _Arrays:
             st[f, 1] *= -1
             st[f, 4] *= -1
             st[f, 6] *= -1
+            if st.shape[1] > 9:
+                st[f, 9] *= -1  # course y
             lab[f, 1] *= -1
             obs[f, :, 1] *= -1
         d3 = d.unsqueeze(1).expand(-1, 3, -1, -1)
@@ -139,7 +142,9 @@ def _loss(model: StudentNet, d, b, st, lab, obs, vset, cfg: TrainConfig, amp: bo
 
 def init_from_checkpoint(model: StudentNet, path: Path) -> tuple[int, int]:
     """Copy a checkpoint's tensors into ``model`` where name and shape match (e.g. a regression
-    student's backbones and attention into a bins student). Returns (copied, of the model's)."""
+    student's backbones and attention into a bins student). A weight matrix that gained input
+    columns (a state MLP fed appended features) gets the old columns and zeros, so the new
+    inputs start with no effect. Returns (copied, of the model's)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"--init-from checkpoint not found: {path}")
@@ -147,14 +152,24 @@ def init_from_checkpoint(model: StudentNet, path: Path) -> tuple[int, int]:
     if not isinstance(ck, dict) or "model" not in ck:
         raise ValueError(f"{path}: not a fusionfly student checkpoint (no 'model' state dict)")
     own = model.state_dict()
-    take = {k: v for k, v in ck["model"].items() if k in own and own[k].shape == v.shape}
+    take = {}
+    for k, v in ck["model"].items():
+        if k not in own:
+            continue
+        if own[k].shape == v.shape:
+            take[k] = v
+        elif own[k].ndim == 2 and v.ndim == 2 and own[k].shape[0] == v.shape[0] and own[k].shape[1] > v.shape[1]:
+            # a layer that gained appended inputs (state features): the old columns, zeros for the new
+            w = torch.zeros_like(own[k])
+            w[:, :v.shape[1]] = v
+            take[k] = w
     if not take:
         raise ValueError(f"{path}: no tensor matches the model by name and shape")
     model.load_state_dict(take, strict=False)
     return len(take), len(own)
 
 
-def _evaluate(model, data: _Arrays, cfg: TrainConfig, device) -> tuple[float, float, float]:
+def _evaluate(model, data: InMemorySamples, cfg: TrainConfig, device) -> tuple[float, float, float]:
     if len(data) == 0:
         return math.nan, math.nan, math.nan
     model.eval()
@@ -205,8 +220,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     manifest = load_manifest(cfg.dataset_dir, image_size_px=cfg.model.image_size_px)
     train_names, val_names = split_by_scene(manifest.shards, cfg.val_fraction, cfg.seed)
     shards = load_shards(manifest)
-    tr = _Arrays({n: shards[n] for n in train_names if n in shards})
-    va = _Arrays({n: shards[n] for n in val_names if n in shards})
+    tr = InMemorySamples({n: shards[n] for n in train_names if n in shards})
+    va = InMemorySamples({n: shards[n] for n in val_names if n in shards})
     if len(tr) == 0:
         raise ValueError(f"{cfg.dataset_dir}: no usable training samples")
     out = Path(cfg.out_dir)

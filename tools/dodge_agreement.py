@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from policy.dataset import load_manifest, load_shards  # noqa: E402
 from policy.export import load_student  # noqa: E402
-from policy.train import TrainConfig, _Arrays, split_by_scene  # noqa: E402
+from policy.train import TrainConfig, InMemorySamples, split_by_scene  # noqa: E402
 
 
 def main() -> int:
@@ -34,7 +34,7 @@ def main() -> int:
     defaults = TrainConfig(dataset_dir=a.data, out_dir=Path("."))
     manifest = load_manifest(a.data, image_size_px=net.cfg.image_size_px)
     _, val = split_by_scene(manifest.shards, defaults.val_fraction, defaults.seed)
-    data = _Arrays(load_shards(manifest, names=val))
+    data = InMemorySamples(load_shards(manifest, names=val))
     idx = np.arange(0, len(data), 3)
     preds = []
     with torch.no_grad():

@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from policy.dataset import load_manifest, load_shards  # noqa: E402
 from policy.loss import path_obstacle_distance, penalty  # noqa: E402
-from policy.train import TrainConfig, _Arrays, split_by_scene  # noqa: E402
+from policy.train import TrainConfig, InMemorySamples, split_by_scene  # noqa: E402
 
 
 def main() -> int:
@@ -38,7 +38,7 @@ def main() -> int:
     shards = load_shards(manifest)
     print(f"{'split':6} {'n':>6} {'MSE const':>9} {'MSE straight':>12} {'horizon s':>9} {'penalty labels':>14} {'penalty straight':>16} {'labels enter':>12} {'unclamped max':>13}")
     for split, names in (("train", train_names), ("val", val_names)):
-        data = _Arrays({n: shards[n] for n in names if n in shards})
+        data = InMemorySamples({n: shards[n] for n in names if n in shards})
         if len(data) == 0:
             continue
         label, obs = torch.from_numpy(data.label), torch.from_numpy(data.obstacles)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from policy.features import STATE_DIM
 from policy.collect import CollectConfig, Job, collect
 from policy.dataset import load_manifest, load_shards
 from policy.export import check_parity, export_onnx, load_student
@@ -71,7 +72,7 @@ def test_that_onnxruntime_matches_torch_on_random_and_recorded_inputs(pipeline):
     rng = np.random.default_rng(0)
     d = rng.random((4, 3, SIZE, SIZE), dtype=np.float32)
     b = (rng.random((4, 3, SIZE, SIZE)) > 0.7).astype(np.float32)
-    s = rng.normal(0, 0.5, (4, 9)).astype(np.float32)
+    s = rng.normal(0, 0.5, (4, STATE_DIM)).astype(np.float32)
     assert check_parity(model, onnx_path, d, b, s) <= 1e-4
     arr = next(iter(load_shards(load_manifest(root / "data")).values()))
     rep = lambda x: np.repeat(np.asarray(x[:8], np.float32)[:, None], 3, axis=1)  # noqa: E731

@@ -8,8 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from policy.dataset import DatasetError, ShardWriter, load_manifest, load_shards
+from policy.dataset import DatasetError, ShardWriter, _sha256, load_manifest, load_shards
 from policy.export import export_onnx
+from policy.features import STATE_DIM, state_features
 from policy.model import StudentConfig, StudentNet
 from policy.runtime import InputError, ModelFileError, OnnxPolicyRuntime
 from tests.conftest import ROOT
@@ -20,7 +21,7 @@ def _shard(root, name, n=5, size=8):
     w = ShardWriter(size, 2)
     rng = np.random.default_rng(len(name))
     for _ in range(n):
-        w.add(rng.random((size, size)), rng.random((size, size)) > 0.5, rng.random(9), np.array([1.0, 0.0]),
+        w.add(rng.random((size, size)), rng.random((size, size)) > 0.5, rng.random(STATE_DIM), np.array([1.0, 0.0]),
               rng.random((2, 5)), rng.random(4))
     files = w.write(root / f".{name}.tmp")
     m.commit(name, root / f".{name}.tmp", len(w), files, {"scene": name, "outcome": "success"})
@@ -43,9 +44,27 @@ def test_that_a_corrupt_shard_is_reported_and_skipped(tmp_path, caplog):
     with pytest.raises(DatasetError, match="already in the manifest"):
         _shard(tmp_path, "a")
     with pytest.raises(DatasetError, match="images must be"):
-        ShardWriter(8, 2).add(np.zeros((4, 4)), np.zeros((8, 8)), np.zeros(9), np.zeros(2), np.zeros((2, 5)), np.zeros(4))
+        ShardWriter(8, 2).add(np.zeros((4, 4)), np.zeros((8, 8)), np.zeros(STATE_DIM), np.zeros(2), np.zeros((2, 5)), np.zeros(4))
+    with pytest.raises(DatasetError, match=r"state must be \(10,\)"):
+        ShardWriter(8, 2).add(np.zeros((8, 8)), np.zeros((8, 8)), np.zeros(9), np.zeros(2), np.zeros((2, 5)), np.zeros(4))
     with pytest.raises(DatasetError, match="no manifest.json"):
         load_manifest(tmp_path / "nothing")
+
+
+def test_that_a_shard_from_before_the_course_y_feature_gets_it_from_its_recorded_y(tmp_path):
+    m = _shard(tmp_path, "old", n=5)
+    folder = tmp_path / "old"
+    new = np.load(folder / "state.npy")
+    meta = np.load(folder / "meta.npy")
+    np.save(folder / "state.npy", new[:, :9])  # what sessions 1-5 wrote: 9 features
+    m.shards[0]["files"]["state"] = _sha256(folder / "state.npy")
+    m.save()
+    state = load_shards(load_manifest(tmp_path))["old"]["state"]
+    assert state.shape == (5, 10)
+    assert np.array_equal(state[:, :9], new[:, :9])
+    assert np.allclose(state[:, 9], meta[:, 2] / 10.0)  # course y over the 10 m half-width
+    f = state_features((5.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), 5.0, 3.0, 3.0, -4.0)
+    assert f.shape == (STATE_DIM,) and f[9] == pytest.approx(-0.4)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +77,7 @@ def test_that_the_runtime_refuses_bad_inputs_and_files_clearly(onnx_file, tmp_pa
     rt = OnnxPolicyRuntime(onnx_file)
     assert rt.variant == "depth_only" and rt.image_size_px == 32
     d = np.zeros((3, 32, 32), np.float32)
-    s = np.zeros(9, np.float32)
+    s = np.zeros(STATE_DIM, np.float32)
     u = rt.predict(d, d, s)
     assert u.shape == (2,) and np.hypot(*u) == pytest.approx(1.0, abs=1e-5)
     with pytest.raises(InputError, match=r"depth must have shape \(B, 3, 32, 32\)"):
@@ -66,7 +85,7 @@ def test_that_the_runtime_refuses_bad_inputs_and_files_clearly(onnx_file, tmp_pa
     with pytest.raises(InputError, match="float32"):
         rt.predict(d.astype(np.float64), d, s)
     with pytest.raises(InputError, match="NaN"):
-        rt.predict(d, d, np.full(9, np.nan, np.float32))
+        rt.predict(d, d, np.full(STATE_DIM, np.nan, np.float32))
     with pytest.raises(ModelFileError, match="expected 'fusion'"):
         OnnxPolicyRuntime(onnx_file, expected_variant="fusion")
     with pytest.raises(ModelFileError, match="not found"):
@@ -81,3 +100,29 @@ def test_that_the_runtime_imports_without_torch():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+def test_that_the_mirror_augmentation_is_the_state_features_of_the_mirrored_flight(tmp_path):
+    """Flipping a sample left/right must give what policy.features computes for the mirror-image
+    flight (y -> -y): velocity y, quaternion (w, -x, y, -z), course y, label y, obstacle dy."""
+    import torch
+
+    from policy.train import InMemorySamples
+
+    vel, q, y = np.array([4.0, 1.5, -0.3]), np.array([0.95, 0.1, 0.2, 0.2]), 3.5
+    q /= np.linalg.norm(q)
+    w = ShardWriter(8, 2)
+    rng = np.random.default_rng(5)
+    img = rng.random((8, 8))
+    w.add(img, img > 0.5, state_features(vel, q, 5.0, 2.9, 3.0, y), np.array([0.8, 0.6]),
+          np.array([[3.0, 1.0, 0.2, 0.5, 0.0], [9.0, -2.0, 0.0, 0.4, 1.0]]), np.array([1.0, 10.0, y, 5.0]))
+    files = w.write(tmp_path / ".s.tmp")
+    m = load_manifest(tmp_path, 8, 2, create=True)
+    m.commit("s", tmp_path / ".s.tmp", 1, files, {"scene": "s", "outcome": "success"})
+    data = InMemorySamples(load_shards(m))
+    d, b, st, lab, obs, _ = data.batch(np.array([0]), np.array([True]), torch.device("cpu"))
+    mirrored = state_features(vel * [1, -1, 1], q * [1, -1, 1, -1], 5.0, 2.9, 3.0, -y)
+    assert np.allclose(st[0].numpy(), mirrored, atol=1e-6)
+    assert lab[0].tolist() == pytest.approx([0.8, -0.6])
+    assert obs[0, :, 1].tolist() == pytest.approx([-1.0, 2.0])
+    assert torch.equal(d[0, 0], torch.from_numpy(img.astype(np.float16).astype(np.float32)).flip(-1))

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from policy.features import STATE_DIM
 from policy.loss import binned_imitation_loss, path_obstacle_distance, penalty
 from policy.model import VARIANTS, StudentConfig, StudentNet
 
@@ -16,7 +17,7 @@ S = 64
 def _inputs(b: int = 3, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     return (torch.rand(b, 3, S, S, generator=g), (torch.rand(b, 3, S, S, generator=g) > 0.8).float(),
-            torch.rand(b, 9, generator=g))
+            torch.rand(b, STATE_DIM, generator=g))
 
 
 def _bins_net(**kw) -> StudentNet:
@@ -117,7 +118,7 @@ def test_that_a_bins_student_exports_with_onnxruntime_parity_and_old_checkpoints
     path = export_onnx(net, tmp_path / "bins.onnx")
     rng = np.random.default_rng(0)
     d, b, s = (rng.random((8, 3, S, S), dtype=np.float32), (rng.random((8, 3, S, S)) > 0.8).astype(np.float32),
-               rng.random((8, 9), dtype=np.float32))
+               rng.random((8, STATE_DIM), dtype=np.float32))
     assert check_parity(net, path, d, b, s) <= 1e-4
     cfg = StudentNet(StudentConfig(image_size_px=S)).cfg.to_dict()
     for k in ("head", "n_bins", "bin_max_rad"):
@@ -128,3 +129,21 @@ def test_that_a_bins_student_exports_with_onnxruntime_parity_and_old_checkpoints
         StudentConfig(head="bins", n_bins=22)
     with pytest.raises(ValueError, match="head must be"):
         StudentConfig(head="softmax")
+
+
+def test_that_a_student_fed_an_appended_state_feature_starts_as_the_checkpoint_it_grew_from(tmp_path):
+    """policy.features appends course y (feature 9): a 9-feature checkpoint's state MLP keeps its
+    columns and the new one starts at zero, so the grown network computes what the old one did."""
+    from policy.train import init_from_checkpoint
+
+    torch.manual_seed(2)
+    old = StudentNet(StudentConfig(image_size_px=S, state_dim=9, state_inputs="full")).eval()
+    torch.save({"model": old.state_dict(), "model_config": old.cfg.to_dict()}, tmp_path / "old.pt")
+    grown = StudentNet(StudentConfig(image_size_px=S, state_dim=10, state_inputs="full")).eval()
+    copied, of = init_from_checkpoint(grown, tmp_path / "old.pt")
+    assert copied == of
+    d, b, s = _inputs()
+    s10 = torch.cat([s[:, :9], torch.tensor([[-0.9], [0.0], [0.7]])], dim=1)
+    with torch.no_grad():
+        assert torch.allclose(grown(d, b, s10), old(d, b, s[:, :9]), atol=1e-6)
+        assert torch.count_nonzero(grown.state_mlp[0].weight[:, 9]) == 0

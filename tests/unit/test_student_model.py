@@ -7,6 +7,7 @@ import pytest
 import torch
 from torchvision.models import mobilenet_v3_small
 
+from policy.features import STATE_DIM
 from policy.loss import imitation_loss, path_obstacle_distance, penalty
 from policy.model import VARIANTS, StudentConfig, StudentNet, load_backbone_weights
 
@@ -16,7 +17,7 @@ S = 64  # small images keep the suite fast; the architecture is resolution-agnos
 def _inputs(b: int = 3, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     return (torch.rand(b, 3, S, S, generator=g), (torch.rand(b, 3, S, S, generator=g) > 0.8).float(),
-            torch.rand(b, 9, generator=g))
+            torch.rand(b, STATE_DIM, generator=g))
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
@@ -115,15 +116,17 @@ def test_that_wrong_shapes_and_variants_are_refused():
         net(d, b, s[:, :5])
 
 
-def test_that_speed_alt_state_inputs_hide_the_motion_features_from_the_network():
+@pytest.mark.parametrize("state_inputs, used", [("speed_alt", (7, 8)), ("speed_alt_y", (7, 8, 9))])
+def test_that_speed_alt_state_inputs_hide_the_motion_features_from_the_network(state_inputs, used):
     torch.manual_seed(0)
-    net = StudentNet(StudentConfig(image_size_px=S, state_inputs="speed_alt")).eval()
+    net = StudentNet(StudentConfig(image_size_px=S, state_inputs=state_inputs)).eval()
     d, b, s = _inputs()
     s.requires_grad_(True)
     net(d, b, s)[:, 1].sum().backward()
     g = s.grad.abs().sum(dim=0)
-    assert torch.all(g[:7] == 0)  # velocity / v_set and attitude: exactly no influence
-    assert torch.all(g[7:] > 0)  # v_set and the altitude error: used
+    hidden = [i for i in range(STATE_DIM) if i not in used]
+    assert torch.all(g[hidden] == 0)  # velocity / v_set and attitude (and y for speed_alt): exactly no influence
+    assert torch.all(g[list(used)] > 0)  # v_set, the altitude error (and the course y): used
     full = StudentNet(StudentConfig(image_size_px=S)).eval()
     s2 = s.detach().clone().requires_grad_(True)
     full(d, b, s2)[:, 1].sum().backward()
