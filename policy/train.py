@@ -2,7 +2,8 @@
 
 Presets (``PRESETS``):
 - ``cpu``: what this 2-core machine trains in about two hours: 96×96 px images, a few hundred
-  flights, 12 epochs, batch 32. Smaller resolution is the stated compromise.
+  flights, 12 epochs, batch 32, the heading-classifier head (``head="bins"``, policy.model).
+  Smaller resolution and the head are the stated deviations.
 - ``paper``: 224×224 px, 1000 trajectories from 50 scenes, 60 epochs, batch 64; CUDA with mixed
   precision where a GPU exists.
 Both show the network only v_set, the altitude error and (since session 6) the lateral offset
@@ -35,7 +36,7 @@ from policy.dataset import load_manifest, load_shards
 from policy.loss import binned_imitation_loss, imitation_loss
 from policy.model import StudentConfig, StudentNet, load_backbone_weights
 
-__all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene", "init_from_checkpoint", "InMemorySamples"]
+__all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene", "init_from_checkpoint", "InMemorySamples", "batch_loss"]
 
 
 @dataclass(frozen=True)
@@ -70,7 +71,9 @@ class TrainConfig:
 
 PRESETS = {
     # both feed the network only v_set, the altitude error and the course y of the state (StudentConfig.state_inputs)
-    "cpu": dict(model=StudentConfig(image_size_px=96, state_inputs="speed_alt_y"), epochs=12, batch_size=32),
+    # cpu: the heading classifier (head="bins", measured better in closed loop, models/README.md);
+    # paper: the paper's regression head
+    "cpu": dict(model=StudentConfig(image_size_px=96, state_inputs="speed_alt_y", head="bins"), epochs=12, batch_size=32),
     "paper": dict(model=StudentConfig(image_size_px=224, state_inputs="speed_alt_y"), epochs=60, batch_size=64),
 }
 
@@ -128,16 +131,16 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _loss(model: StudentNet, d, b, st, lab, obs, vset, cfg: TrainConfig, amp: bool = False):
+def batch_loss(model: StudentNet, d, b, st, lab, obs, vset, horizon_s: float = 1.0, w_penalty: float = 0.3,
+               amp: bool = False):
     """(total, velocity MSE, penalty) of one batch, in the form the model's head calls for (policy.loss)."""
     with torch.autocast(device_type=d.device.type, dtype=torch.float16, enabled=amp):
         out = model.head_output(d, b, st)
     out = out.float()
     if model.cfg.head == "bins":
-        return binned_imitation_loss(out, model.decode_bins(out), model.bin_angles, lab, vset, obs,
-                                     cfg.penalty_horizon_s, cfg.penalty_weight)
+        return binned_imitation_loss(out, model.decode_bins(out), model.bin_angles, lab, vset, obs, horizon_s, w_penalty)
     pred = torch.nn.functional.normalize(out, dim=1, eps=1e-6)
-    return imitation_loss(pred, lab, vset, obs, cfg.penalty_horizon_s, cfg.penalty_weight)
+    return imitation_loss(pred, lab, vset, obs, horizon_s, w_penalty)
 
 
 def init_from_checkpoint(model: StudentNet, path: Path) -> tuple[int, int]:
@@ -178,7 +181,7 @@ def _evaluate(model, data: InMemorySamples, cfg: TrainConfig, device) -> tuple[f
         for i in range(0, len(data), cfg.batch_size):
             idx = np.arange(i, min(i + cfg.batch_size, len(data)))
             d, b, st, lab, obs, vset = data.batch(idx, None, device)
-            t, v, p = _loss(model, d, b, st, lab, obs, vset, cfg)
+            t, v, p = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight)
             n = len(idx)
             tot, vel, pen = tot + t.item() * n, vel + v.item() * n, pen + p.item() * n
     return tot / len(data), vel / len(data), pen / len(data)
@@ -203,7 +206,7 @@ def _plot(metrics_csv: Path, png: Path) -> None:
     if df.val_loss.notna().any():
         ax.plot(df.epoch, df.val_loss, "s-", label="validation")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("0.7 MSE + 0.3 penalty")
+    ax.set_ylabel("0.7 imitation + 0.3 penalty")  # imitation: MSE (regression) or cross-entropy (bins)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -265,7 +268,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             idx = np.sort(order[step * cfg.batch_size:(step + 1) * cfg.batch_size])
             flip = rng.random(len(idx)) < 0.5 if cfg.flip_augment else None
             d, b, st, lab, obs, vset = tr.batch(idx, flip, device)
-            loss, _, _ = _loss(model, d, b, st, lab, obs, vset, cfg, amp)
+            loss, _, _ = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight, amp)
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.step(opt)

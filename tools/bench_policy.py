@@ -95,9 +95,8 @@ def train_throughput(preset: str, device: str, steps: int) -> float | None:
     try:
         import torch
 
-        from policy.loss import imitation_loss
         from policy.model import StudentNet
-        from policy.train import PRESETS
+        from policy.train import PRESETS, batch_loss
     except ImportError:
         return None
     p = PRESETS[preset]
@@ -122,9 +121,7 @@ def train_throughput(preset: str, device: str, steps: int) -> float | None:
         if amp:
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        with torch.autocast(device_type=dev.type, dtype=torch.float16, enabled=amp):
-            pred = model(d, b, st)
-        loss, _, _ = imitation_loss(pred.float(), lab, vset, obs)
+        loss, _, _ = batch_loss(model, d, b, st, lab, obs, vset, amp=amp)  # the training step's loss, its head's form
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

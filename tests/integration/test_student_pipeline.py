@@ -28,7 +28,7 @@ def pipeline(tmp_path_factory):
     jobs = [Job("static:1", 5.0, 0), Job("forest:2", 5.0, 1)]
     manifest = collect(ccfg, jobs=jobs, progress=False)
     tcfg = TrainConfig(dataset_dir=root / "data", out_dir=root / "run",
-                       model=StudentConfig(image_size_px=SIZE, state_inputs="speed_alt"),
+                       model=StudentConfig(image_size_px=SIZE, state_inputs="speed_alt_y", head="bins"),  # as the cpu preset
                        epochs=2, batch_size=16, max_steps_per_epoch=4, val_fraction=0.5, num_threads=2)
     row = train(tcfg, progress=False)
     model = load_student(root / "run" / "best.pt")
