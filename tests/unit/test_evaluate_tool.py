@@ -23,7 +23,11 @@ def test_that_evaluate_flies_an_sps_preset_on_validation_seeds(tmp_path):
     assert set(table) == {"sps:student_xy", "straight"}
     rows = [json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()]
     assert {row["scene"] for row in rows} == {f"forest:{seeds_for_split('val', 1)[0]}"}
-    assert "val scenes per cell" in (tmp_path / "table.md").read_text()
+    md = (tmp_path / "table.md").read_text()
+    assert "val scenes per cell" in md
+    for row in rows:  # how each flight ended, counted per cell
+        label = "straight" if row["policy"] == "straight" else "sps:student_xy"
+        assert f"| {label} | forest | 17 m/s | 1 {row['outcome']} |" in md
 
 
 def test_that_evaluate_rejects_an_unknown_preset(tmp_path):
