@@ -33,6 +33,7 @@ import torch
 from tqdm import tqdm
 
 from policy.dataset import load_manifest, load_shards
+from policy.features import STATE_DIM
 from policy.loss import binned_imitation_loss, imitation_loss
 from policy.model import StudentConfig, StudentNet, load_backbone_weights
 
@@ -94,9 +95,11 @@ def split_by_scene(shards: list[dict], val_fraction: float, seed: int) -> tuple[
 class InMemorySamples:
     """Concatenated in-memory view of shards (N small enough for RAM at the training size)."""
 
-    def __init__(self, shards: dict[str, dict[str, np.ndarray]]) -> None:
+    def __init__(self, shards: dict[str, dict[str, np.ndarray]], state_dim: int = STATE_DIM) -> None:
+        """``state_dim``: keep the first n state features (the model's; features are only appended)."""
         cat = lambda k: np.concatenate([s[k] for s in shards.values()]) if shards else np.zeros((0,))  # noqa: E731
-        self.depth, self.bem, self.state = cat("depth"), cat("bem"), cat("state")
+        self.depth, self.bem = cat("depth"), cat("bem")
+        self.state = np.ascontiguousarray(cat("state")[:, :state_dim]) if shards else cat("state")
         self.label, self.obstacles, self.meta = cat("label"), cat("obstacles"), cat("meta")
 
     def __len__(self) -> int:
@@ -223,8 +226,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     manifest = load_manifest(cfg.dataset_dir, image_size_px=cfg.model.image_size_px)
     train_names, val_names = split_by_scene(manifest.shards, cfg.val_fraction, cfg.seed)
     shards = load_shards(manifest)
-    tr = InMemorySamples({n: shards[n] for n in train_names if n in shards})
-    va = InMemorySamples({n: shards[n] for n in val_names if n in shards})
+    tr = InMemorySamples({n: shards[n] for n in train_names if n in shards}, cfg.model.state_dim)
+    va = InMemorySamples({n: shards[n] for n in val_names if n in shards}, cfg.model.state_dim)
     if len(tr) == 0:
         raise ValueError(f"{cfg.dataset_dir}: no usable training samples")
     out = Path(cfg.out_dir)
