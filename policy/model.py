@@ -28,10 +28,12 @@ unit xy vector. ``"bins"`` (decision, session 6) scores ``n_bins`` headings even
 ``student_xy``: 12 samples per side from 0 to 1.3 rad, 23 headings), and decodes the heading of
 the most likely bin, refined by the probability-weighted mean over it and its two neighbours,
 to the same unit xy vector. Why: where the expert dodges left in one scene and right in a
-nearly equal one, a regressed direction is their average, straight on; the sign of the
-regressed dodge agreed with the label's in only 69 % of the big dodges on validation
-(``tools/dodge_agreement.py``), and its size was a third of the label's. A classifier picks
-one mode. The I/O signature and the ONNX output (``velocity_xy``) are the same for both heads.
+nearly equal one, a regressed direction is their average, straight on. A classifier picks
+one mode. On the validation split of the final session-6 dataset, for labels with |y| >= 0.5
+(``tools/dodge_agreement.py``): the session-5 regression student got the sign right in 67 %
+and dodged 0.25 on average (labels 0.77); the shipped bins student 71 % and 0.42
+(models/README.md). The I/O signature and the ONNX output (``velocity_xy``) are the same for
+both heads.
 
 ImageNet weights load from a local torchvision MobileNet-V3-Small state-dict file; nothing is
 downloaded.
