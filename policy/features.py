@@ -26,10 +26,14 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["STATE_DIM", "COURSE_HALF_WIDTH_M", "state_features"]
+__all__ = ["STATE_DIM", "COURSE_HALF_WIDTH_M", "MIRROR_SIGNS", "state_features"]
 
 STATE_DIM = 10
 COURSE_HALF_WIDTH_M = 10.0  # sitl.world.scene.CourseBox: y in [-10, 10] m
+# Each feature's sign in the mirror-image flight (y -> -y about the x-z plane): velocity y,
+# quaternion x and z ((w, x, y, z) -> (w, -x, y, -z)) and course y flip; the training's
+# left/right augmentation multiplies by this (policy.train), so a new feature states it here.
+MIRROR_SIGNS = np.array([1, -1, 1, 1, -1, 1, -1, 1, 1, -1], np.float32)
 
 
 def state_features(vel_ned_m_s: Sequence[float], q_frd_to_ned: Sequence[float], v_set_m_s: float,

@@ -33,7 +33,7 @@ import torch
 from tqdm import tqdm
 
 from policy.dataset import load_manifest, load_shards
-from policy.features import STATE_DIM
+from policy.features import MIRROR_SIGNS, STATE_DIM
 from policy.loss import binned_imitation_loss, imitation_loss
 from policy.model import StudentConfig, StudentNet, load_backbone_weights
 
@@ -72,7 +72,8 @@ class TrainConfig:
 
 PRESETS = {
     # both feed the network only v_set, the altitude error and the course y of the state (StudentConfig.state_inputs)
-    # cpu: the heading classifier (head="bins", measured better in closed loop, models/README.md);
+    # cpu: the heading classifier (head="bins"): bigger dodges, more often on the label's side; its
+    # closed-loop successes were within the noise of the regression student's (models/README.md);
     # paper: the paper's regression head
     "cpu": dict(model=StudentConfig(image_size_px=96, state_inputs="speed_alt_y", head="bins"), epochs=12, batch_size=32),
     "paper": dict(model=StudentConfig(image_size_px=224, state_inputs="speed_alt_y"), epochs=60, batch_size=64),
@@ -97,9 +98,9 @@ class InMemorySamples:
 
     def __init__(self, shards: dict[str, dict[str, np.ndarray]], state_dim: int = STATE_DIM) -> None:
         """``state_dim``: keep the first n state features (the model's; features are only appended)."""
-        cat = lambda k: np.concatenate([s[k] for s in shards.values()]) if shards else np.zeros((0,))  # noqa: E731
+        cat = lambda k: np.concatenate([s[k] for s in shards.values()]) if shards else np.zeros((0, 1))  # noqa: E731
         self.depth, self.bem = cat("depth"), cat("bem")
-        self.state = np.ascontiguousarray(cat("state")[:, :state_dim]) if shards else cat("state")
+        self.state = np.ascontiguousarray(cat("state")[:, :state_dim])
         self.label, self.obstacles, self.meta = cat("label"), cat("obstacles"), cat("meta")
 
     def __len__(self) -> int:
@@ -115,12 +116,7 @@ class InMemorySamples:
         if flip is not None and flip.any():
             f = torch.from_numpy(flip)
             d[f], b[f] = d[f].flip(-1), b[f].flip(-1)
-            # mirror about the x-z plane: y -> -y; quaternion (w,x,y,z) -> (w,-x,y,-z)
-            st[f, 1] *= -1
-            st[f, 4] *= -1
-            st[f, 6] *= -1
-            if st.shape[1] > 9:
-                st[f, 9] *= -1  # course y
+            st[f] *= torch.from_numpy(MIRROR_SIGNS[:st.shape[1]])  # the mirror-image flight's features
             lab[f, 1] *= -1
             obs[f, :, 1] *= -1
         d3 = d.unsqueeze(1).expand(-1, 3, -1, -1)
@@ -235,7 +231,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     model = StudentNet(cfg.model).to(device)
     if cfg.backbone_weights is not None:
         load_backbone_weights(model, cfg.backbone_weights)
-    if cfg.init_from is not None and not (resume and (out / "checkpoint.pt").exists()):
+    ckpt_path, metrics_path = out / "checkpoint.pt", out / "metrics.csv"
+    if cfg.init_from is not None and not (resume and ckpt_path.exists()):  # a resumed run has its own weights
         n, of = init_from_checkpoint(model, cfg.init_from)
         if progress:
             print(f"initialised {n} of {of} tensors from {cfg.init_from}", flush=True)
@@ -244,7 +241,6 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     scaler = torch.amp.GradScaler("cuda", enabled=amp)
     rng = np.random.default_rng(cfg.seed)
     start_epoch, best = 0, math.inf
-    ckpt_path, metrics_path = out / "checkpoint.pt", out / "metrics.csv"
     if resume and ckpt_path.exists():
         ck = torch.load(ckpt_path, map_location=device, weights_only=False)
         model.load_state_dict(ck["model"])
