@@ -73,4 +73,9 @@ def cli(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    code = cli()
+    # the flight is over and everything is printed: a SIGINT from a supervisor that stops the
+    # stack (tools/stack.py) while the interpreter shuts down is not a failure
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    sys.exit(code)

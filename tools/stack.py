@@ -22,7 +22,11 @@ from typing import IO
 
 ROOT = Path(__file__).resolve().parent.parent
 
-__all__ = ["Stack", "FlightWatch"]
+__all__ = ["Stack", "StackError", "FlightWatch"]
+
+
+class StackError(RuntimeError):
+    """A child process failed to come up; the message names it and its log."""
 
 
 class Stack:
@@ -53,6 +57,33 @@ class Stack:
     def start_perception(self, size_px: int, *extra: str) -> subprocess.Popen:
         return self.start("perception", ["perception", "--vehicle", self.vehicle, "--zenoh-connect", self.endpoint,
                                          "--size", str(size_px), *extra])
+
+    def wait_for_frame(self, timeout_s: float = 60.0) -> None:
+        """Block until the perception process has published a frame (its event model has
+        started). In lockstep the SITL's clock stands still until someone answers it, so starting
+        the companion only after this makes every flight begin with perception's reset at the
+        same instant (t = 0): the flight is then a function of the scene and the model only,
+        whatever the processes' start-up times (otherwise the companion's setpoints advance the
+        clock while perception is still starting, and its event references begin later)."""
+        import zenoh
+
+        from perception.msgs import frame_key
+        from sitl.bus import zenoh_config
+
+        got = threading.Event()
+        session = zenoh.open(zenoh_config(connect=(self.endpoint,)))
+        try:
+            sub = session.declare_subscriber(frame_key(self.vehicle), lambda _: got.set())
+            deadline = time.monotonic() + timeout_s
+            while not got.wait(0.05):
+                p = self.procs.get("perception")
+                if p is not None and p.poll() is not None:
+                    raise StackError(f"perception exited with code {p.returncode} before its first frame (see perception.log)")
+                if time.monotonic() > deadline:
+                    raise StackError(f"no perception frame within {timeout_s:g} s (see perception.log)")
+            sub.undeclare()
+        finally:
+            session.close()
 
     def start_companion(self, model: Path, speed_mps: float, *extra: str) -> subprocess.Popen:
         return self.start("companion", ["autopilot_bridge", "--model", str(model),

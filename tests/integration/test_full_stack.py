@@ -6,6 +6,7 @@ import math
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from perception.sensor_head import SensorHeadConfig
 from tests.conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "tools"))
-from stack import Stack  # noqa: E402  (tools/stack.py: the same launch as tools/fly)
+from stack import FlightWatch, Stack, StackError  # noqa: E402  (tools/stack.py: the same launch as tools/fly)
 
 SIZE = 32
 SCENE = "forest:2000002"
@@ -141,3 +142,55 @@ def test_that_mavsdk_sees_offboard_flight_and_stale_frames_make_the_companion_ho
     companion_log = (logs / "companion.log").read_text()
     assert "companion hold" in companion_log or "holding: perception frame" in companion_log, companion_log
     assert codes["sitl"] == 0 and codes["perception"] == 0, codes
+
+
+def test_that_a_lockstep_clock_stands_at_zero_until_perception_has_started(tmp_path):
+    """tools/fly starts the companion only after perception's first frame (Stack.wait_for_frame).
+    Until someone answers it, a lockstep SITL's clock stands at t = 0, so perception's event
+    model always starts there and a lockstep flight does not depend on how fast the processes
+    came up (before, a slow perception start changed the BEMs, and the flight, of a fusion model)."""
+    import zenoh
+
+    from perception.msgs import PerceptionFrame, frame_key
+    from sitl.bus import zenoh_config
+    from sitl.world import scene_from_spec
+
+    stack = Stack(tmp_path, instance=9)
+    watch = session = None
+    frames: list[int] = []
+    waited: list[BaseException | None] = []
+    try:
+        stack.start_sitl("static:2000004", "--lockstep")
+        watch = FlightWatch(stack, scene_from_spec("static:2000004").course)
+        session = zenoh.open(zenoh_config(connect=(stack.endpoint,)))
+        session.declare_subscriber(frame_key(stack.vehicle), lambda s: frames.append(PerceptionFrame.decode(s.payload.to_bytes()).t_us))
+        stack.start_perception(SIZE, "--width", "160", "--height", "120", "--lockstep")
+        stack.procs["perception"].send_signal(signal.SIGSTOP)  # a perception process that is slow to start
+
+        def wait() -> None:
+            try:
+                stack.wait_for_frame(timeout_s=90.0)
+                waited.append(None)
+            except BaseException as e:  # noqa: BLE001  (reported by the assertion below)
+                waited.append(e)
+
+        waiter = threading.Thread(target=wait, daemon=True)
+        waiter.start()
+        time.sleep(3.0)
+        assert waiter.is_alive() and not frames  # still waiting: no frame, so no companion yet
+        assert watch.states and all(st.t_us == 0 for st in watch.states)  # the SITL's clock stood still
+        stack.procs["perception"].send_signal(signal.SIGCONT)
+        waiter.join(90.0)
+        assert waited == [None], waited
+        assert frames[0] == 0  # the event model started at t = 0
+        # a perception process that dies is reported by name instead of waiting forever
+        stack.procs["perception"].kill()
+        stack.procs["perception"].wait()
+        with pytest.raises(StackError, match="perception exited"):
+            stack.wait_for_frame(timeout_s=30.0)
+    finally:
+        if session is not None:
+            session.close()
+        if watch is not None:
+            watch.close()
+        stack.stop(grace_s=20.0)
