@@ -189,9 +189,12 @@ class Companion:
                 # once (telemetry waits at most 5 ms; it streams at 30-50 Hz anyway)
                 self.frames.wait(min(0.005, period))
                 self.link.poll(timeout_s=0.0)
+                # the mission step first: its commands (take-off, OFFBOARD) wait for their ACK,
+                # and the frame taken after them is the newest (so the first policy decision in
+                # OFFBOARD is made on the frame of that instant, not on the one before it)
+                self._advance(time.monotonic())
                 frame = self.frames.latest()
                 new_frame = frame is not None and frame.seq != self._last_frame_seq
-                self._advance(time.monotonic())
                 now = time.monotonic()
                 if new_frame or now - self._last_send >= period:
                     if frame is not None:

@@ -10,7 +10,8 @@
 3. Lockstep: the whole stack's real-time factor, ``rtf_full_stack`` = simulated seconds per wall
    second while the companion flies in OFFBOARD (wall clock from the arrival of the SITL's Zenoh
    states, the record's ``wall_s``); ``rtf_end_to_end`` also counts process start-up, take-off
-   and writing the flight folder.
+   and writing the flight folder. The runs are the same flight: ``lockstep_spread_m`` is the
+   largest distance between their positions at the same simulated instant (0 when deterministic).
 Peer for reference (their report, not run here): gym-pybullet-drones 10.8x with 64x48 vision,
 without events or a learned policy. Last line: one JSON object.
 """
@@ -103,7 +104,21 @@ def lockstep(model: Path, scene: str, speed: float, tmp: Path, render_threads: i
     nav = rec[rec.nav_state == 14]  # OFFBOARD: perception, policy and SITL all in the loop
     nav_sim_s = float(nav.t_s.iloc[-1] - nav.t_s.iloc[0]) if len(nav) > 1 else 0.0
     nav_rtf = nav_sim_s / float(nav.wall_s.iloc[-1] - nav.wall_s.iloc[0]) if len(nav) > 1 else float("nan")
-    return {"rtf_offboard": nav_rtf, "rtf_end_to_end": sim_s / wall, "offboard_sim_s": nav_sim_s, "wall_s": wall}
+    return {"rtf_offboard": nav_rtf, "rtf_end_to_end": sim_s / wall, "offboard_sim_s": nav_sim_s, "wall_s": wall,
+            "record": rec}
+
+
+def lockstep_spread_m(records: list[pd.DataFrame]) -> float:
+    """Largest distance between the runs' positions at the same simulated instant (lockstep is
+    deterministic: 0 unless something in the stack depends on wall-clock timing)."""
+    keyed = [r.drop_duplicates("t_s").set_index("t_s")[["x_m", "y_m", "z_m"]] for r in records]
+    common = keyed[0].index
+    for k in keyed[1:]:
+        common = common.intersection(k.index)
+    if len(common) == 0:
+        return float("inf")
+    ref = keyed[0].loc[common].to_numpy()
+    return max((float(np.max(np.linalg.norm(k.loc[common].to_numpy() - ref, axis=1))) for k in keyed[1:]), default=0.0)
 
 
 def main() -> int:
@@ -129,6 +144,9 @@ def main() -> int:
                       key=lambda x: x["rtf_offboard"])
         rtf = runs[len(runs) // 2]
         rtf["all"] = [round(x["rtf_offboard"], 3) for x in runs]
+        spread = lockstep_spread_m([x["record"] for x in runs])
+        outcomes = sorted({json.loads((tmp / f"lockstep_flight_{i}" / "summary.json").read_text())["outcome"]
+                           for i in range(a.lockstep_runs)})
     print(f"{'measure':48s} {'value':>12s}   target")
     print(f"real-time flight: {a.scene} at {a.speed_mps:g} m/s, outcome {rt['outcome']}; "
           f"{rt['n_setpoints']} frames until then")
@@ -139,11 +157,12 @@ def main() -> int:
     print(f"{'full stack lockstep real-time factor, OFFBOARD':48s} {rtf['rtf_offboard']:10.2f} x    >= 2x"
           f"   (median of {rtf['all']}; {rtf['offboard_sim_s']:.1f} s simulated each)")
     print(f"{'  end to end (start-up, take-off, plots incl.)':48s} {rtf['rtf_end_to_end']:10.2f} x    ({rtf['wall_s']:.1f} s wall)")
+    print(f"{'lockstep runs: largest position difference':48s} {spread:10.3g} m    (same instant; outcomes {', '.join(outcomes)})")
     print("peer (its report, not run here): gym-pybullet-drones 10.8x with 64x48 vision, no events, no learned policy")
     print(json.dumps({"latency_p50_ms": round(rt["latency_p50_ms"], 3), "latency_p99_ms": round(rt["latency_p99_ms"], 3),
                       "companion_rss_mb": round(rt["companion_rss_mb"], 1), "rtf_full_stack": round(rtf["rtf_offboard"], 3),
                       "rtf_end_to_end": round(rtf["rtf_end_to_end"], 3),
-                      "decision_cpu_ms": round(rt["decision_cpu_ms"], 3)}))
+                      "decision_cpu_ms": round(rt["decision_cpu_ms"], 3), "lockstep_spread_m": spread}))
     return 0
 
 
