@@ -106,13 +106,18 @@ class FeasibilityConfig:
 
 @dataclass(frozen=True)
 class ScoreConfig:
-    """score = w_goal s_goal + w_safety s_safety + w_x_offset (1 - x_off) - w_y_offset κ y_off.
+    """score = w_goal s_goal + w_safety s_safety + w_x_offset (1 - x_off) - w_y_offset κ y_off
+    [+ w_continuity s_cont].
 
     s_goal = (1 + cos∠(d, goal direction)) / 2; s_safety = clip(clearance / safety_norm_m, 0, 1);
     x_off = |waypoint y| / lateral_norm_m (lateral deviation from the course centre line);
     y_off = |waypoint altitude - course altitude| / vertical_norm_m (longitudinal-plane
     deviation); κ = turn_factor for a candidate that turns off the sampling axis, else 1.
-    The paper's weights are 0.2 / 0.4 / 0.4 and its formula adds s_y,offset unweighted (1.0)."""
+    The paper's weights are 0.2 / 0.4 / 0.4 and its formula adds s_y,offset unweighted (1.0).
+    Not in the paper: s_cont = (1 + cos∠(d, d_prev)) / 2, d_prev the direction chosen at the
+    previous decision (0.5 for every candidate at the first one), so that a plan re-made 30 times
+    a second does not swap between two near-equal dodges; ``w_continuity`` = 0 (the paper) is off
+    (measured in README.md)."""
 
     w_goal: float = 0.2
     w_safety: float = 0.4
@@ -122,6 +127,7 @@ class ScoreConfig:
     safety_norm_m: float = 2.0
     lateral_norm_m: float = 10.0  # course half-width
     vertical_norm_m: float = 5.0  # half the course's altitude range
+    w_continuity: float = 0.0  # not in the paper (0 = off): the previous decision's direction
 
     def __post_init__(self) -> None:
         if min(self.safety_norm_m, self.lateral_norm_m, self.vertical_norm_m) <= 0:
@@ -409,8 +415,9 @@ class ObstacleModel:
 
 def score_candidates(p: np.ndarray, d: np.ndarray, length: np.ndarray, clearance: np.ndarray,
                      axis: np.ndarray, goal_ned: np.ndarray, course_alt_m: float,
-                     cfg: ScoreConfig) -> np.ndarray:
-    """The paper's weighted score (C,) for candidate segments (see :class:`ScoreConfig`)."""
+                     cfg: ScoreConfig, prev_dir: np.ndarray | None = None) -> np.ndarray:
+    """The paper's weighted score (C,) for candidate segments (see :class:`ScoreConfig`);
+    ``prev_dir`` the previous decision's unit direction (None or zeros: none yet)."""
     w = p + d * length[:, None]
     g = goal_ned - p
     g = g / max(math.sqrt(float(g @ g)), 1e-9)
@@ -420,8 +427,10 @@ def score_candidates(p: np.ndarray, d: np.ndarray, length: np.ndarray, clearance
     y_off = np.abs(-w[:, 2] - course_alt_m) / cfg.vertical_norm_m
     turning = d @ axis < math.cos(1e-6)
     kappa = np.where(turning, cfg.turn_factor, 1.0)
+    prev = np.zeros(3) if prev_dir is None else np.asarray(prev_dir, dtype=np.float64)
+    s_cont = 0.5 * (1.0 + d @ prev)
     return (cfg.w_goal * s_goal + cfg.w_safety * s_safety + cfg.w_x_offset * (1.0 - x_off)
-            - cfg.w_y_offset * kappa * y_off)
+            - cfg.w_y_offset * kappa * y_off + cfg.w_continuity * s_cont)
 
 
 def relax_and_select(clearance: np.ndarray, score: np.ndarray, cfg: FeasibilityConfig) -> tuple[int, float, int]:
@@ -471,7 +480,8 @@ def decision_params(feas: FeasibilityConfig, score: ScoreConfig, has_course: boo
                  (K.P_W_Y, score.w_y_offset), (K.P_SAFETY_NORM, score.safety_norm_m), (K.P_LAT_NORM, score.lateral_norm_m),
                  (K.P_VERT_NORM, score.vertical_norm_m), (K.P_TURN, score.turn_factor), (K.P_D_SAFETY, feas.d_safety_m),
                  (K.P_RELAX_STEP, feas.relax_step_m), (K.P_MAX_RELAX, feas.max_relax_steps),
-                 (K.P_RELAX_HORIZON, feas.relax_horizon), (K.P_HORIZON_MARGIN, feas.horizon_margin_m)):
+                 (K.P_RELAX_HORIZON, feas.relax_horizon), (K.P_HORIZON_MARGIN, feas.horizon_margin_m),
+                 (K.P_W_CONT, score.w_continuity)):
         prm[i] = float(v)
     return prm
 
@@ -506,6 +516,7 @@ class CandidateExpert:
         self.v_set_m_s = 0.0
         self.last: Evaluation | None = None
         self._wp_axes: tuple | None = None
+        self.prev_dir = np.zeros(3)
 
     # subclasses ------------------------------------------------------------------
     def waypoint_offsets(self, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
@@ -537,6 +548,7 @@ class CandidateExpert:
         self._prm = decision_params(self.feas, self.score_cfg, self.model.course is not None)
         self._first: np.ndarray | None = None  # subclasses: self.coinciding() once their waypoints are set
         self._wp_axes: tuple | None = None  # the frame the cached waypoint offsets are for
+        self.prev_dir = np.zeros(3)  # unit direction of the last decision (ScoreConfig.w_continuity)
 
     def sampling_axis(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
         if self.axis_mode == "velocity":
@@ -586,7 +598,7 @@ class CandidateExpert:
         clear = pieces.min(axis=1)
         goal = np.array([max(obs.goal_x_m, p[0] + float(length.max())), 0.0, -obs.hold_alt_m])
         def rescore(c: np.ndarray) -> np.ndarray:
-            return score_candidates(p, d, length, c, axis, goal, obs.hold_alt_m, self.score_cfg)
+            return score_candidates(p, d, length, c, axis, goal, obs.hold_alt_m, self.score_cfg, self.prev_dir)
 
         return Evaluation(wp, clear, rescore(clear), piece_clearance_m=pieces, horizon_pieces=pieces.shape[1],
                           rescore=rescore)
@@ -598,7 +610,8 @@ class CandidateExpert:
             raise ValueError(f"dynamic obstacles are predicted from t = 0 on, asked for t = {obs.t_s} s")
         while True:
             pieces, clear, score, i, margin, k, h, rows = kernels.decide(
-                p, v0, wp, first, speed, obs.t_s, obs.goal_x_m, obs.hold_alt_m, axis, self._prm, self.feas.path_samples,
+                p, v0, wp, first, speed, obs.t_s, obs.goal_x_m, obs.hold_alt_m, axis, self._prm, self.prev_dir,
+                self.feas.path_samples,
                 m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr)
             if i >= 0:
                 return Evaluation(wp, clear, score, i, margin, k, pieces, h)
@@ -638,6 +651,7 @@ class CandidateExpert:
         self.last = ev
         dx, dy, dz = (ev.waypoints_ned_m[ev.index] - p).tolist()
         n = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+        self.prev_dir = np.array([dx / n, dy / n, dz / n])
         speed = self.commanded_speed(obs)
         if self.feas.trapped_speed_factor < 1.0 and ev.clearance_m[ev.index] <= self.feas.trapped_margin_m:
             speed *= self.feas.trapped_speed_factor

@@ -270,13 +270,14 @@ def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarr
 # decide()'s scalar parameters: one float64 array per expert, packed by common.decision_params
 (P_DELAY, P_TAU, P_SEGMENT, P_PAD, P_VR, P_BOUNDS, P_LOOK_MIN, P_LOOK_TIME, P_LOOK_MAX, P_DYN_DT,
  P_W_GOAL, P_W_SAFETY, P_W_X, P_W_Y, P_SAFETY_NORM, P_LAT_NORM, P_VERT_NORM, P_TURN,
- P_D_SAFETY, P_RELAX_STEP, P_MAX_RELAX, P_RELAX_HORIZON, P_HORIZON_MARGIN, P_AMAX, P_VZ_UP, P_VZ_DN) = range(26)
-N_PARAMS = 26
+ P_D_SAFETY, P_RELAX_STEP, P_MAX_RELAX, P_RELAX_HORIZON, P_HORIZON_MARGIN, P_AMAX, P_VZ_UP, P_VZ_DN,
+ P_W_CONT) = range(27)
+N_PARAMS = 27
 
 
 @njit(**_JIT)
 def _score(p: np.ndarray, d: np.ndarray, length: np.ndarray, clear: np.ndarray, axis: np.ndarray,
-           goal: np.ndarray, course_alt: float, prm: np.ndarray, out: np.ndarray) -> None:
+           goal: np.ndarray, course_alt: float, prm: np.ndarray, prev: np.ndarray, out: np.ndarray) -> None:
     """common.score_candidates, candidate by candidate."""
     gx, gy, gz = goal[0] - p[0], goal[1] - p[1], goal[2] - p[2]
     gn = max(math.sqrt(gx * gx + gy * gy + gz * gz), 1e-9)
@@ -289,8 +290,9 @@ def _score(p: np.ndarray, d: np.ndarray, length: np.ndarray, clear: np.ndarray, 
         y_off = abs(-(p[2] + d[c, 2] * length[c]) - course_alt) / prm[P_VERT_NORM]
         turning = d[c, 0] * axis[0] + d[c, 1] * axis[1] + d[c, 2] * axis[2] < cos_eps
         kappa = prm[P_TURN] if turning else 1.0
+        s_cont = 0.5 * (1.0 + (d[c, 0] * prev[0] + d[c, 1] * prev[1] + d[c, 2] * prev[2]))
         out[c] = (prm[P_W_GOAL] * s_goal + prm[P_W_SAFETY] * s_safety + prm[P_W_X] * (1.0 - x_off)
-                  - prm[P_W_Y] * kappa * y_off)
+                  - prm[P_W_Y] * kappa * y_off + prm[P_W_CONT] * s_cont)
 
 
 @njit(**_JIT)
@@ -314,7 +316,7 @@ def _relax_select(clear: np.ndarray, score: np.ndarray, prm: np.ndarray) -> tupl
 
 @njit(**_JIT)
 def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, speed: float, t_s: float, goal_x: float,
-           course_alt: float, axis: np.ndarray, prm: np.ndarray, J: int,
+           course_alt: float, axis: np.ndarray, prm: np.ndarray, prev: np.ndarray, J: int,
            sx: np.ndarray, sc: np.ndarray, sr: np.ndarray, sr_max: float,
            cx: np.ndarray, cxy: np.ndarray, cr: np.ndarray, ch: np.ndarray, cr_max: float, bounds: np.ndarray,
            lat: np.ndarray, dr: np.ndarray):
@@ -364,7 +366,7 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
         clear[c] = pieces[c].min()
     goal = np.array([max(goal_x, p[0] + length.max()), 0.0, -course_alt])
     score = np.empty(C)
-    _score(p, d, length, clear, axis, goal, course_alt, prm, score)
+    _score(p, d, length, clear, axis, goal, course_alt, prm, prev, score)
     hm = prm[P_HORIZON_MARGIN]
     if prm[P_RELAX_HORIZON] == 0 or clear.max() > hm:
         i, margin, k = _relax_select(clear, score, prm)
@@ -378,6 +380,6 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
         h -= 1
     short = np.ascontiguousarray(cum[:, h - 1 if h >= 1 else J - 1])
     rescored = np.empty(C)
-    _score(p, d, length, short, axis, goal, course_alt, prm, rescored)
+    _score(p, d, length, short, axis, goal, course_alt, prm, prev, rescored)
     i, margin, k = _relax_select(short, rescored, prm)
     return pieces, clear, score, i, margin, k, h, 0

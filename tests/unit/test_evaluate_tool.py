@@ -35,3 +35,17 @@ def test_that_evaluate_rejects_an_unknown_preset(tmp_path):
     assert r.returncode == 2 and "unknown SPS preset 'fastest'" in r.stderr
     r = _run("--policy", "grid:paper", "--out", str(tmp_path))
     assert r.returncode == 2 and "only sps has presets" in r.stderr
+
+
+def test_that_expert_options_reach_the_policy_and_label_its_rows(tmp_path):
+    r = _run("--policy", "sps:student_xy,w_continuity=0.3", "--policy", "sps:student_xy", "--split", "val",
+             "--scenes", "forest", "--speeds", "5", "--flights", "1", "--workers", "1", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert set(json.loads(r.stdout.strip().splitlines()[-1])) == {"sps:student_xy,w_continuity=0.3", "sps:student_xy"}
+    rows = [json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()]
+    assert sorted(json.dumps(row["policy_kw"], sort_keys=True) for row in rows) == [
+        '{"preset": "student_xy", "w_continuity": 0.3}', '{"preset": "student_xy"}']
+    bad = _run("--policy", "sps,w_continuity", "--out", str(tmp_path))
+    assert bad.returncode == 2 and "is not KEY=VALUE" in bad.stderr
+    bad = _run("--policy", "sps,no_such_option=1", "--out", str(tmp_path))
+    assert bad.returncode == 2 and "no_such_option" in bad.stderr

@@ -234,3 +234,34 @@ def test_that_the_waypoint_sphere_has_the_8_m_floor_by_default_and_v_set_in_the_
                       v_set, 60.0, 3.0)
     pol.act(obs)
     np.testing.assert_allclose(np.linalg.norm(pol.last.waypoints_ned_m - np.array(POS), axis=1), radius, atol=1e-9)
+
+
+@pytest.mark.parametrize("kernels", ["numba", "numpy"])
+def test_that_the_continuity_term_keeps_the_previous_side_of_a_symmetric_dodge(kernels):
+    """A sphere on the course line, the vehicle on it: the left and right dodges score alike
+    (mirror images). With ScoreConfig.w_continuity the previous decision's side wins, by
+    w_continuity · (s_cont(same side) − s_cont(other side)); at 0 (the paper) the scores are
+    unchanged by the previous direction."""
+    centre = np.array([18.0, 0.0, -3.0])
+    for w in (0.0, 0.3):
+        pol = make_policy("sps", directions="xy", w_continuity=w, kernels=kernels)
+        chosen_y = []
+        for side in (1.0, -1.0):
+            pol.reset(_scene(centre, [0.8]), V_SET)
+            prev = pol.prev_dir = np.array([math.cos(0.4), side * math.sin(0.4), 0.0])
+            cmd = pol.act(_obs())
+            ev = pol.last
+            rel = ev.waypoints_ned_m - np.array(POS)
+            chosen_y.append(cmd.vel_ned_m_s[1])
+            left, right = rel[:, 1] < -1e-6, rel[:, 1] > 1e-6
+            # mirror pairs: sorted by |y| the two sides' scores differ by the continuity term only
+            order_l, order_r = np.argsort(-rel[left, 1]), np.argsort(rel[right, 1])
+            diff = ev.score[right][order_r] - ev.score[left][order_l]
+            s_r = 0.5 * (1 + rel[right][order_r] @ prev / np.linalg.norm(rel[right][order_r], axis=1))
+            s_l = 0.5 * (1 + rel[left][order_l] @ prev / np.linalg.norm(rel[left][order_l], axis=1))
+            np.testing.assert_allclose(diff, w * (s_r - s_l), atol=1e-9)
+        if w > 0:
+            assert chosen_y[0] > 0.5 and chosen_y[1] < -0.5  # the side of the previous decision
+        # the chosen direction is kept for the next decision
+        d = np.asarray(cmd.vel_ned_m_s[:2]) / np.linalg.norm(cmd.vel_ned_m_s[:2])
+        np.testing.assert_allclose(pol.prev_dir[:2], d, atol=1e-9)
