@@ -29,6 +29,7 @@ def test_that_the_ablation_trains_exports_and_flies_each_variant_and_resumes(tmp
         assert (out / v / "metrics.csv").read_text().count("\n") == 2  # header + its one epoch
     rows = [json.loads(line) for line in (out / "eval" / "results.jsonl").read_text().splitlines()]
     assert sorted(r_["policy_kw"]["model"].rsplit("/", 1)[-1] for r_ in rows) == ["depth_only.onnx", "event2depth.onnx"]
+    assert (out / "ablation.png").stat().st_size > 1000
     table = json.loads(r.stdout.strip().splitlines()[-1])
     assert set(table) == {"depth_only", "event2depth"} and set(table["depth_only"]) == {"static"}
     # again: nothing is trained or flown twice, the same table comes back
