@@ -2,6 +2,7 @@
 ONNX runtime): the policy runs once per frame, keep-alive resends repeat its command."""
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -11,6 +12,7 @@ from autopilot_bridge.companion import Companion, Phase
 from autopilot_bridge.config import CompanionConfig
 from autopilot_bridge.frames import Frame
 from autopilot_bridge.telemetry import Telemetry
+from tests.conftest import ROOT
 
 SIZE = 32
 
@@ -74,3 +76,45 @@ def test_that_the_policy_runs_once_per_frame_and_a_resend_repeats_its_command(mo
     assert v1 == v1b and v1 != v2 and v1[2] == -3.0  # the same command again; altitude held
     assert abs(np.hypot(v1[0], v1[1]) - 5.0) < 1e-4  # unit xy direction scaled by v_set
     assert len(comp.frame_to_setpoint_s) == 2 and all(x >= 0 for x in comp.frame_to_setpoint_s)
+
+
+_IMPORT_PROBE = """
+import math, sys
+from pathlib import Path
+import numpy as np
+import autopilot_bridge.__main__
+from autopilot_bridge.companion import Companion
+from autopilot_bridge.config import CompanionConfig
+comp = Companion(CompanionConfig(model=Path(sys.argv[1]), mavlink_url="udpin:127.0.0.1:14799", vehicle="quadprobe",
+                                 zenoh_connect=("tcp/127.0.0.1:17799",), speed_m_s=5.0))
+comp.link.tel.pos_ned_m, comp.link.tel.vel_ned_m_s = (1.0, 0.5, -3.0), (4.0, 0.2, 0.0)
+s = comp.runtime.image_size_px
+class Frame:
+    depth = np.full((3, s, s), 0.5, np.float32)
+    bem = np.zeros((3, s, s), np.float32)
+vx, vy = comp._policy_velocity(Frame())
+comp.close()
+print(round(math.hypot(vx, vy), 6))
+print(" ".join(sorted({m.split(".")[0] for m, mod in list(sys.modules.items())
+                       if "site-packages" in str(getattr(mod, "__file__", None) or "")})))
+print(" ".join(sorted(m for m in sys.modules if m.split(".")[0] in ("sitl", "perception", "policy", "autopilot_bridge"))))
+"""
+
+
+def test_that_the_companion_runs_a_decision_with_numpy_onnxruntime_pymavlink_and_zenoh_only(model):
+    """Issue #6: torch, JSBSim and the renderer are never imported by the companion. A fresh
+    interpreter builds the companion (MAVLink link, Zenoh session, ONNX runtime) and makes one
+    policy decision; then every third-party package and every project module it loaded is listed."""
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-c", _IMPORT_PROBE, str(model)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    speed, third_party, ours = r.stdout.strip().splitlines()
+    assert float(speed) == 5.0  # a unit xy direction times v_set: the decision ran
+    # fastcrc is pymavlink's CRC dependency; _distutils_hack is setuptools' site hook
+    assert set(third_party.split()) <= {"numpy", "onnxruntime", "pymavlink", "zenoh", "fastcrc", "_distutils_hack"}, third_party
+    assert {"numpy", "onnxruntime", "pymavlink", "zenoh"} <= set(third_party.split())
+    assert set(ours.split()) <= {"autopilot_bridge", "autopilot_bridge.__main__", "autopilot_bridge.companion",
+                                 "autopilot_bridge.config", "autopilot_bridge.frames", "autopilot_bridge.telemetry",
+                                 "perception", "perception.msgs", "policy", "policy.features", "policy.runtime",
+                                 "sitl", "sitl.bus", "sitl.msgs"}, ours
