@@ -22,9 +22,6 @@ def main(cfg: CompanionConfig) -> int:
         print(f"companion: {e}", file=sys.stderr)
         return 2
     previous = {s: signal.signal(s, lambda *_: comp.request_stop()) for s in (signal.SIGINT, signal.SIGTERM)}
-    from sitl.bus import freeze_gc
-
-    freeze_gc()  # model, links and bus are up: their objects out of the collector's way
     try:
         print(f"companion: model {cfg.model} (variant {comp.runtime.variant}, {comp.runtime.image_size_px} px), "
               f"MAVLink {cfg.mavlink_url}, frames fusionfly/{cfg.vehicle}/perception/frame, {cfg.speed_m_s:g} m/s", flush=True)

@@ -56,7 +56,7 @@ from perception.camera import DEFAULT_CAMERA, CameraConfig
 from perception.msgs import PerceptionFrame, frame_key
 from perception.sensor_head import SensorHead, SensorHeadConfig
 from perception.subframes import SubframeConfig
-from sitl.bus import freeze_gc, zenoh_config
+from sitl.bus import zenoh_config
 from sitl.msgs import StateDecodeError, VehicleState, scene_key, state_key
 from sitl.world import Scene, SceneFileError, scene_from_json
 
@@ -210,7 +210,6 @@ def main(cfg: PerceptionConfig) -> int:
                 return 0
             print(f"perception: {e}", file=sys.stderr, flush=True)
             return 2
-        freeze_gc()  # the scene and the compiled kernels are loaded: out of the collector's way
         mode = "lockstep (every state)" if cfg.lockstep else "latest state"
         print(f"fusionfly perception for {cfg.vehicle}: scene {scene.kind}:{scene.seed}, "
               f"{cfg.camera.width_px}x{cfg.camera.height_px} -> {cfg.network_size_px}px, {mode}", flush=True)

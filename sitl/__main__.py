@@ -27,9 +27,6 @@ def main(cfg: SitlConfig) -> int:
         scene = scene_from_spec(cfg.scene)
         world, scene_json = scene, scene_to_json(scene)
     server = SitlServer(cfg, world=world, scene_json=scene_json)
-    from sitl.bus import freeze_gc
-
-    freeze_gc()  # start-up objects out of the collector's way (sitl.bus.freeze_gc)
     previous = {s: signal.signal(s, lambda *_: server.request_stop()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         pacing = "lockstep" if cfg.lockstep else f"{cfg.speed_factor:g}x real time"

@@ -5,17 +5,15 @@ multicast scouting off with explicit loopback endpoints. Payload layouts live in
 """
 from __future__ import annotations
 
-import gc
 import json
 import logging
-import os
 from typing import Callable
 
 import zenoh
 
 from sitl.msgs import VehicleState, scene_key, state_key
 
-__all__ = ["zenoh_config", "StateBus", "freeze_gc"]
+__all__ = ["zenoh_config", "StateBus"]
 
 log = logging.getLogger("sitl.bus")
 
@@ -31,23 +29,6 @@ def zenoh_config(connect: tuple[str, ...] = (), listen: tuple[str, ...] = ()) ->
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     return conf
-
-
-def freeze_gc() -> bool:
-    """Collect once, then move every object alive after start-up into the permanent generation
-    (``gc.freeze``). Called by each process of the stack (SITL, perception, companion) when it
-    is ready: a full collection then scans only what was allocated since. Without it a full
-    collection in the companion walks the ~32 000 objects that importing onnxruntime, pymavlink
-    and zenoh leaves and takes 7-9 ms on this machine, which lands on whichever decision it
-    interrupts. The effect on the frame-to-setpoint latency is small next to the machine's own
-    noise; ``tools/bench companion`` flies the same course with and without it and prints both.
-    ``FUSIONFLY_GC_FREEZE=0`` leaves the collector as Python sets it (the benchmark's baseline).
-    Returns whether it froze."""
-    if os.environ.get("FUSIONFLY_GC_FREEZE", "1") == "0":
-        return False
-    gc.collect()
-    gc.freeze()
-    return True
 
 
 class StateBus:

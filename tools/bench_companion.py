@@ -6,8 +6,6 @@
    - the frame's capture time (the stamp). Includes rendering, Zenoh, inference and MAVLink.
    The flight ends by the course rules (collision, out of bounds, the goal; tools/stack.py
    FlightWatch) or after ``--seconds``; only the frames until then count.
-   The same flight is flown first with ``FUSIONFLY_GC_FREEZE=0`` (the processes leave Python's
-   collector as it is; sitl.bus.freeze_gc), the baseline of the latency figures.
 2. The companion's CPU per decision (it prints it) and its peak resident memory (VmHWM).
 3. Lockstep: the whole stack's real-time factor, ``rtf_full_stack`` = simulated seconds per wall
    second while the companion flies in OFFBOARD (wall clock from the arrival of the SITL's Zenoh
@@ -21,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import subprocess
 import sys
@@ -84,11 +81,10 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, r
     lat = lat[lat.stamp_ms > 0]
     if t_end_us is not None:  # frames of the flight only (after a collision the course is over)
         lat = lat[lat.stamp_ms <= t_end_us / 1000.0]
-    per_frame = lat.groupby("stamp_ms").latency_ms.min()
-    flying = per_frame.to_numpy()
+    flying = lat.groupby("stamp_ms").latency_ms.min().to_numpy()
     m = re.search(r"(\d+) decisions, ([\d.]+) ms CPU each", (tmp / "companion.log").read_text())
     return {"latency_p50_ms": float(np.percentile(flying, 50)), "latency_p99_ms": float(np.percentile(flying, 99)),
-            "n_setpoints": int(len(flying)), "companion_rss_mb": rss, "per_frame": per_frame,
+            "n_setpoints": int(len(flying)), "companion_rss_mb": rss,
             "decision_cpu_ms": float(m.group(2)) if m else float("nan"), "decisions": int(m.group(1)) if m else 0,
             "outcome": ended[0] if ended else f"still flying after {seconds:g} s"}
 
@@ -142,14 +138,6 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d) if a.keep is None else a.keep
         tmp.mkdir(parents=True, exist_ok=True)
-        # baseline first: the same flight with the collector as Python sets it (sitl.bus.freeze_gc)
-        os.environ["FUSIONFLY_GC_FREEZE"] = "0"
-        base_dir = tmp / "realtime_no_gc_freeze"
-        base_dir.mkdir(exist_ok=True)
-        try:
-            base = realtime(a.model, a.scene, a.speed_mps, a.seconds, base_dir, a.render_threads, a.max_subframes)
-        finally:
-            del os.environ["FUSIONFLY_GC_FREEZE"]
         rt = realtime(a.model, a.scene, a.speed_mps, a.seconds, tmp, a.render_threads, a.max_subframes)
         # the same deterministic flight a few times: its OFFBOARD part is short, so take the median
         runs = sorted((lockstep(a.model, a.scene, a.speed_mps, tmp, a.render_threads, i) for i in range(a.lockstep_runs)),
@@ -164,14 +152,6 @@ def main() -> int:
           f"{rt['n_setpoints']} frames until then")
     print(f"{'frame capture -> setpoint at SITL, p50':48s} {rt['latency_p50_ms']:10.2f} ms")
     print(f"{'frame capture -> setpoint at SITL, p99':48s} {rt['latency_p99_ms']:10.2f} ms   <= 10 ms")
-    # the two real-time flights end at different places: compare them over the span both flew
-    end = min(rt["per_frame"].index.max(), base["per_frame"].index.max())
-    both = {k: r["per_frame"][r["per_frame"].index <= end].to_numpy() for k, r in (("freeze", rt), ("base", base))}
-    pct = {k: (np.percentile(v, 50), np.percentile(v, 99), len(v)) for k, v in both.items()}
-    print(f"{'  same span of both flights (t <= %.1f s): p50 / p99' % (end / 1000):48s} "
-          f"{pct['freeze'][0]:6.2f} / {pct['freeze'][1]:.2f} ms   ({pct['freeze'][2]} frames)")
-    print(f"{'  baseline without gc.freeze, same span':48s} {pct['base'][0]:6.2f} / {pct['base'][1]:.2f} ms   "
-          f"({pct['base'][2]} frames; its flight: {base['n_setpoints']} frames, outcome {base['outcome']})")
     print(f"{'companion CPU per decision':48s} {rt['decision_cpu_ms']:10.2f} ms   ({rt['decisions']} decisions)")
     print(f"{'companion peak RSS':48s} {rt['companion_rss_mb']:10.1f} MB")
     print(f"{'full stack lockstep real-time factor, OFFBOARD':48s} {rtf['rtf_offboard']:10.2f} x    >= 2x"
@@ -180,8 +160,6 @@ def main() -> int:
     print(f"{'lockstep runs: largest position difference':48s} {spread:10.3g} m    (same instant; outcomes {', '.join(outcomes)})")
     print("peer (its report, not run here): gym-pybullet-drones 10.8x with 64x48 vision, no events, no learned policy")
     print(json.dumps({"latency_p50_ms": round(rt["latency_p50_ms"], 3), "latency_p99_ms": round(rt["latency_p99_ms"], 3),
-                      "latency_p99_ms_same_span": round(pct["freeze"][1], 3),
-                      "latency_p99_ms_same_span_no_gc_freeze": round(pct["base"][1], 3),
                       "companion_rss_mb": round(rt["companion_rss_mb"], 1), "rtf_full_stack": round(rtf["rtf_offboard"], 3),
                       "rtf_end_to_end": round(rtf["rtf_end_to_end"], 3),
                       "decision_cpu_ms": round(rt["decision_cpu_ms"], 3), "lockstep_spread_m": spread}))
