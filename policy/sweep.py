@@ -23,11 +23,22 @@ import re
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Mapping
 
 from tqdm import tqdm
 
-__all__ = ["FlightSpec", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells", "cell_results"]
+__all__ = ["FlightSpec", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells", "cell_results",
+           "policy_label"]
+
+
+def policy_label(policy: str, policy_kw: Mapping[str, Any]) -> str:
+    """How tables and plots name a policy: a student by its model file's stem, an expert as
+    ``name[:preset][,key=value...]`` (tools/evaluate's ``--policy`` syntax)."""
+    kw = dict(policy_kw)
+    if policy == "student" and "model" in kw:
+        return Path(kw["model"]).stem
+    preset = kw.pop("preset", None)
+    return (f"{policy}:{preset}" if preset else policy) + "".join(f",{k}={v}" for k, v in sorted(kw.items()))
 
 
 @dataclass(frozen=True)
@@ -42,6 +53,10 @@ class FlightSpec:
     def key(self) -> str:
         kw = ",".join(f"{k}={v!r}" for k, v in sorted(self.policy_kw))
         return f"{self.policy}[{kw}]|{self.scene}|{self.speed_m_s:g}|{self.seed}"
+
+    @property
+    def label(self) -> str:
+        return policy_label(self.policy, dict(self.policy_kw))
 
 
 @dataclass

@@ -105,7 +105,7 @@ def lockstep(model: Path, scene: str, speed: float, tmp: Path, render_threads: i
     nav_sim_s = float(nav.t_s.iloc[-1] - nav.t_s.iloc[0]) if len(nav) > 1 else 0.0
     nav_rtf = nav_sim_s / float(nav.wall_s.iloc[-1] - nav.wall_s.iloc[0]) if len(nav) > 1 else float("nan")
     return {"rtf_offboard": nav_rtf, "rtf_end_to_end": sim_s / wall, "offboard_sim_s": nav_sim_s, "wall_s": wall,
-            "record": rec}
+            "record": rec, "outcome": json.loads((out / "summary.json").read_text())["outcome"]}
 
 
 def lockstep_spread_m(records: list[pd.DataFrame]) -> float:
@@ -145,8 +145,7 @@ def main() -> int:
         rtf = runs[len(runs) // 2]
         rtf["all"] = [round(x["rtf_offboard"], 3) for x in runs]
         spread = lockstep_spread_m([x["record"] for x in runs])
-        outcomes = sorted({json.loads((tmp / f"lockstep_flight_{i}" / "summary.json").read_text())["outcome"]
-                           for i in range(a.lockstep_runs)})
+        outcomes = sorted({x["outcome"] for x in runs})
     print(f"{'measure':48s} {'value':>12s}   target")
     print(f"real-time flight: {a.scene} at {a.speed_mps:g} m/s, outcome {rt['outcome']}; "
           f"{rt['n_setpoints']} frames until then")
