@@ -7,6 +7,9 @@ expert's config; the fields of its nested ``feasibility`` (FeasibilityConfig) an
 ``make_policy("sps", preset="paper")``: the paper-literal SPS (φ_max = π/15 and every other
 deviation flag at its paper value, :data:`policy.experts.sps.SPS_PRESETS`); further keywords
 override the preset. Without a preset the defaults of :class:`SpsConfig` apply (README.md).
+
+``make_policy("sps", view="camera")``: the same expert knowing only the obstacles the camera
+sees at each decision (:mod:`policy.experts.visible`; SPS and the grid).
 """
 from __future__ import annotations
 
@@ -73,6 +76,12 @@ def make_policy(name: str, **kw: Any) -> Policy:
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
     kw = dict(kw)
+    view = kw.pop("view", None)
     if name in ("sps", "grid"):
         kw.pop("seed", None)  # deterministic experts: the flight seed does not change them
-    return POLICIES[name](**kw)
+    policy = POLICIES[name](**kw)
+    if view is None:
+        return policy
+    from policy.experts.visible import ViewLimited
+
+    return ViewLimited(policy, view)

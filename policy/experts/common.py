@@ -16,6 +16,7 @@ README.md in this folder for the interpretation of the score.
 """
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import dataclass
@@ -208,15 +209,37 @@ class ObstacleModel:
                                                for x in (self.sc, self.sx, self.cxy, self.cx))
         self.sr, self.cr, self.ch = (np.ascontiguousarray(x, dtype=np.float64) for x in (self.sr, self.cr, self.ch))
         self._lat = np.zeros((0, len(self.dr), 3))
+        self._parent: ObstacleModel | None = None  # set on a subset() view
+        self._dyn_mask = np.zeros(0, bool)
+        self._forest = len(self.cr) > 0 and len(self.sr) + len(self.dr) == 0
 
     @property
     def forest(self) -> bool:
-        return len(self.cr) > 0 and len(self.sr) + len(self.dr) == 0
+        """A forest scene (trunks only); a :meth:`subset` keeps its scene's answer."""
+        return self._forest
+
+    def subset(self, static: np.ndarray, trunks: np.ndarray, moving: np.ndarray) -> ObstacleModel:
+        """A model that knows only the obstacles of the boolean masks (static spheres and trunks
+        in this model's x-sorted order, moving spheres in scene order; policy.experts.visible).
+        It shares this model's dynamic lattice and keeps its scene kind and course bounds;
+        ``sr_max``/``cr_max`` stay this model's (an upper bound keeps the broad phase exact)."""
+        view = copy.copy(self)
+        c = np.ascontiguousarray
+        view.sc, view.sr, view.sx = c(self.sc[static]), c(self.sr[static]), c(self.sx[static])
+        view.cxy, view.cr, view.ch, view.cx = c(self.cxy[trunks]), c(self.cr[trunks]), c(self.ch[trunks]), c(self.cx[trunks])
+        view.dr = c(self.dr[moving])
+        view._parent, view._dyn_mask = self, np.asarray(moving, bool)
+        view._lat = c(self._lat[:, view._dyn_mask])
+        return view
 
     # ------------------------------------------------------------------ dynamic prediction
     def ensure_lattice(self, rows: int) -> np.ndarray:
         """The dynamic sphere centres (K >= rows, N, 3) at lattice steps 0 .. K−1 (``dyn_dt_s``
         apart), from ``scene.obstacles_at``; grown in chunks as the flight goes on, never recomputed."""
+        if self._parent is not None:  # a subset: grow the full model's lattice, take our columns
+            if rows > len(self._lat):
+                self._lat = np.ascontiguousarray(self._parent.ensure_lattice(rows)[:, self._dyn_mask])
+            return self._lat
         have = len(self._lat)
         if rows > have:
             k = np.arange(have, max(rows, 2 * have, 64))

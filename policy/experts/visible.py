@@ -1,0 +1,99 @@
+"""A view-limited expert: SPS or the grid knowing only the obstacles the camera sees right now.
+
+``make_policy("sps", preset="student_xy", view="camera")`` (tools/evaluate: ``--policy
+sps:student_xy,view=camera``). At every decision the expert's obstacle model is cut down to
+the obstacles that are, at that instant, at least partly inside the camera's frustum
+(:class:`perception.camera.CameraConfig`: 70° vertical field of view, 86° horizontal at 320 × 240,
+depth up to 20 m, the mount offset, the vehicle's attitude), and the decision is made as usual.
+It is the expert that a memoryless student, which sees one frame, could at best imitate: the
+information gap between the privileged expert and its student, measured
+(policy/experts/README.md, "View-limited expert").
+
+Decisions (not in the paper, which has no such expert):
+- A sphere counts as seen when its angular disc overlaps the frustum (centre direction within
+  the half-angle plus the sphere's angular radius, on both image axes) and its surface is nearer
+  than ``depth_max_m``; a camera inside a sphere sees it. A trunk is tested the same way at the
+  point of its axis at the camera's height (trunks are taller than the course altitude).
+- Moving spheres are tested where they are at the decision time; a seen one is predicted along
+  the path as the full expert predicts it (its motion is known once it is seen).
+- The course's walls, ground and ceiling stay known: they are the arena's map, and the student
+  gets its lateral position across the course as a state feature (policy.features).
+- No memory: an obstacle that has left the view is forgotten (a student with one frame has none).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from perception.camera import DEFAULT_CAMERA, CameraConfig
+from policy.experts.common import CandidateExpert, ObstacleModel
+from policy.interface import Command, Observation
+
+__all__ = ["VIEWS", "ViewLimited", "visible_masks", "frd_to_ned_matrix"]
+
+VIEWS = ("camera",)
+
+
+def frd_to_ned_matrix(q_frd_to_ned) -> np.ndarray:
+    """Rotation matrix (3, 3) of the unit quaternion (w, x, y, z): v_ned = R @ v_frd."""
+    w, x, y, z = (float(c) for c in q_frd_to_ned)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def _in_view(rel_frd: np.ndarray, radius_m: np.ndarray, camera: CameraConfig, horizontal_only: bool = False) -> np.ndarray:
+    """(N,) bool: discs of ``radius_m`` about points ``rel_frd`` (N, 3, camera frame FRD) that overlap the frustum."""
+    half_v = math.radians(camera.vfov_deg) / 2.0
+    half_h = math.atan(math.tan(half_v) * camera.width_px / camera.height_px)
+    dist = np.linalg.norm(rel_frd[:, :2] if horizontal_only else rel_frd, axis=1)
+    ang = np.arcsin(np.clip(radius_m / np.maximum(dist, 1e-9), 0.0, 1.0))  # angular radius
+    ok = (np.abs(np.arctan2(rel_frd[:, 1], rel_frd[:, 0])) - ang < half_h) & (dist - radius_m < camera.depth_max_m)
+    if not horizontal_only:
+        ok &= np.abs(np.arctan2(rel_frd[:, 2], rel_frd[:, 0])) - ang < half_v
+    return ok | (dist <= radius_m)
+
+
+def visible_masks(model: ObstacleModel, pos_ned_m, q_frd_to_ned, t_s: float,
+                  camera: CameraConfig = DEFAULT_CAMERA) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Boolean masks (static spheres, trunks, moving spheres), in ``model``'s order, of the
+    obstacles the camera sees from this pose at ``t_s`` (module docstring)."""
+    rot = frd_to_ned_matrix(q_frd_to_ned)
+    cam = np.asarray(pos_ned_m, dtype=np.float64) + rot @ np.asarray(camera.mount_offset_frd_m, dtype=np.float64)
+    static = _in_view((model.sc - cam) @ rot, model.sr, camera)
+    axis_pts = np.column_stack([model.cxy, np.full(len(model.cxy), cam[2])])
+    trunks = _in_view((axis_pts - cam) @ rot, model.cr, camera, horizontal_only=True)
+    moving = np.zeros(0, bool)
+    if len(model.dr):
+        moving = _in_view((model.dynamic_centers(np.array([t_s]))[0] - cam) @ rot, model.dr, camera)
+    return static, trunks, moving
+
+
+class ViewLimited:
+    """Wraps a candidate expert (SPS, grid) so that each decision knows only what the camera sees."""
+
+    def __init__(self, inner: CandidateExpert, view: str = "camera", camera: CameraConfig = DEFAULT_CAMERA) -> None:
+        if view not in VIEWS:
+            raise ValueError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")
+        if not isinstance(inner, CandidateExpert):
+            raise ValueError(f"view={view!r} needs a candidate expert (sps, grid), got {type(inner).__name__}")
+        self.inner, self.camera = inner, camera
+        self.name = f"{inner.name}_view"
+        self._full: ObstacleModel | None = None
+
+    def reset(self, scene: Any, v_set_m_s: float) -> None:
+        self.inner.reset(scene, v_set_m_s)
+        self._full = self.inner.model
+
+    def act(self, obs: Observation) -> Command:
+        if self._full is None:
+            raise RuntimeError("reset() the policy with a scene before act()")
+        st = obs.state
+        self.inner.model = self._full.subset(*visible_masks(self._full, st.pos_ned_m, st.q_frd_to_ned, obs.t_s, self.camera))
+        return self.inner.act(obs)
+
+    @property
+    def last(self):
+        return self.inner.last
