@@ -51,12 +51,14 @@ from torchvision.models import mobilenet_v3_small
 
 from policy.features import STATE_DIM
 
-__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "load_backbone_weights"]
+__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "BACKBONES", "load_backbone_weights"]
 
 VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
 HEADS = ("regression", "bins")
 STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8), "speed_alt_y": (7, 8, 9)}  # feature indices kept
 BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
+# feature extractors (StudentConfig.backbone) -> channels of their last feature map (stride 32)
+BACKBONES = {"mobilenet_v3_small": BACKBONE_CHANNELS, "small_cnn": 64}
 
 
 @dataclass(frozen=True)
@@ -81,8 +83,15 @@ class StudentConfig:
     head: str = "regression"  # "regression" (paper): 2 outputs normalised; "bins": heading classifier (docstring)
     n_bins: int = 23  # head="bins": headings evenly spaced over [-bin_max_rad, bin_max_rad]
     bin_max_rad: float = 1.3  # the xy labeller's cone (policy.experts.sps SPS_PRESETS["student_xy"])
+    # "mobilenet_v3_small" (the paper's); "small_cnn": five stride-2 3x3 conv + BN + ReLU layers
+    # (16, 32, 64, 64, 64 channels), the same stride 32 and token grid, 98 k parameters against
+    # the MobileNet's 927 k: not the paper's network, a fast stand-in for studies on a CPU (session 8:
+    # models/README.md, "Why the student stays far from the expert"). No ImageNet weights.
+    backbone: str = "mobilenet_v3_small"
 
     def __post_init__(self) -> None:
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"unknown backbone {self.backbone!r}; choose one of {', '.join(BACKBONES)}")
         if self.head not in HEADS:
             raise ValueError(f"head must be one of {', '.join(HEADS)}, got {self.head!r}")
         if self.head == "bins" and not (self.n_bins >= 3 and self.n_bins % 2 == 1 and 0 < self.bin_max_rad < math.pi):
@@ -118,6 +127,10 @@ class StudentConfig:
         return torch.linspace(-self.bin_max_rad, self.bin_max_rad, self.n_bins)
 
     @property
+    def backbone_channels(self) -> int:
+        return BACKBONES[self.backbone]
+
+    @property
     def fused_dim(self) -> int:
         return self.attn_dim * (self.n_tokens if self.pooling == "flatten" else 1)
 
@@ -143,8 +156,15 @@ class CrossAttention(nn.Module):
         return w @ v  # (B, T, d)
 
 
-def _backbone() -> nn.Module:
-    return mobilenet_v3_small(weights=None).features  # (B,3,H,W) -> (B,576,H/32,W/32)
+def _backbone(name: str) -> nn.Module:
+    """(B,3,H,W) -> (B, BACKBONES[name], H/32, W/32)."""
+    if name == "mobilenet_v3_small":
+        return mobilenet_v3_small(weights=None).features
+    layers, c_in = [], 3
+    for c_out in (16, 32, 64, 64, BACKBONES["small_cnn"]):
+        layers += [nn.Conv2d(c_in, c_out, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+        c_in = c_out
+    return nn.Sequential(*layers)
 
 
 class StudentNet(nn.Module):
@@ -152,11 +172,12 @@ class StudentNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         d = cfg.attn_dim
-        self.depth_backbone = _backbone() if cfg.uses_depth else None
-        self.event_backbone = _backbone() if cfg.uses_events else None
-        self.depth2event = CrossAttention(BACKBONE_CHANNELS, d) if cfg.variant in ("fusion", "depth2event") else None
-        self.event2depth = CrossAttention(BACKBONE_CHANNELS, d) if cfg.variant in ("fusion", "event2depth") else None
-        self.single_proj = nn.Linear(BACKBONE_CHANNELS, d) if cfg.variant in ("depth_only", "event_only") else None
+        c = cfg.backbone_channels
+        self.depth_backbone = _backbone(cfg.backbone) if cfg.uses_depth else None
+        self.event_backbone = _backbone(cfg.backbone) if cfg.uses_events else None
+        self.depth2event = CrossAttention(c, d) if cfg.variant in ("fusion", "depth2event") else None
+        self.event2depth = CrossAttention(c, d) if cfg.variant in ("fusion", "event2depth") else None
+        self.single_proj = nn.Linear(c, d) if cfg.variant in ("depth_only", "event_only") else None
         self.depth_pos = self._positional(cfg) if cfg.uses_depth else None
         self.event_pos = self._positional(cfg) if cfg.uses_events else None
         mask = torch.zeros(cfg.state_dim)
@@ -169,13 +190,13 @@ class StudentNet(nn.Module):
 
     @staticmethod
     def _positional(cfg: StudentConfig) -> nn.Parameter | None:
-        """(1, T, 576) learned positional embedding, ViT-style small init; None without ``positional``."""
-        return nn.Parameter(torch.randn(1, cfg.n_tokens, BACKBONE_CHANNELS) * 0.02) if cfg.positional else None
+        """(1, T, C) learned positional embedding, ViT-style small init; None without ``positional``."""
+        return nn.Parameter(torch.randn(1, cfg.n_tokens, cfg.backbone_channels) * 0.02) if cfg.positional else None
 
     @staticmethod
     def _tokens(backbone: nn.Module, img: Tensor, pos: Tensor | None) -> Tensor:
-        f = backbone(img)  # (B, 576, h, w)
-        t = f.flatten(2).transpose(1, 2)  # (B, h*w, 576), row-major from the top left
+        f = backbone(img)  # (B, C, h, w); C = 576 for the MobileNet
+        t = f.flatten(2).transpose(1, 2)  # (B, h*w, C), row-major from the top left
         return t if pos is None else t + pos
 
     def fused_feature(self, depth: Tensor, bem: Tensor) -> Tensor:
@@ -231,6 +252,8 @@ def load_backbone_weights(model: StudentNet, path: str | Path) -> int:
 
     Returns the number of tensors loaded per backbone. The classifier weights are ignored."""
     path = Path(path)
+    if model.cfg.backbone != "mobilenet_v3_small":
+        raise ValueError(f"ImageNet weights are for the MobileNet-V3-Small backbone; this model has {model.cfg.backbone!r}")
     if not path.is_file():
         raise FileNotFoundError(f"backbone weights file not found: {path}")
     sd = torch.load(path, map_location="cpu", weights_only=True)

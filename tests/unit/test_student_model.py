@@ -9,7 +9,7 @@ from torchvision.models import mobilenet_v3_small
 
 from policy.features import STATE_DIM
 from policy.loss import imitation_loss, path_obstacle_distance, penalty
-from policy.model import VARIANTS, StudentConfig, StudentNet, load_backbone_weights
+from policy.model import BACKBONES, VARIANTS, StudentConfig, StudentNet, load_backbone_weights
 
 S = 64  # small images keep the suite fast; the architecture is resolution-agnostic (multiple of 32)
 
@@ -20,10 +20,11 @@ def _inputs(b: int = 3, seed: int = 0):
             torch.rand(b, STATE_DIM, generator=g))
 
 
+@pytest.mark.parametrize("backbone", sorted(BACKBONES))
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_that_every_variant_outputs_a_unit_xy_velocity(variant):
+def test_that_every_variant_outputs_a_unit_xy_velocity(variant, backbone):
     torch.manual_seed(0)
-    net = StudentNet(StudentConfig(variant=variant, image_size_px=S)).eval()
+    net = StudentNet(StudentConfig(variant=variant, image_size_px=S, backbone=backbone)).eval()
     out = net(*_inputs())
     assert out.shape == (3, 2)
     assert torch.allclose(out.norm(dim=1), torch.ones(3), atol=1e-5)
@@ -32,9 +33,10 @@ def test_that_every_variant_outputs_a_unit_xy_velocity(variant):
 @pytest.mark.parametrize("variant, depth_matters, events_matter", [
     ("fusion", True, True), ("depth2event", True, True), ("event2depth", True, True),
     ("depth_only", True, False), ("event_only", False, True)])
-def test_that_gradients_flow_only_through_the_paths_a_variant_has(variant, depth_matters, events_matter):
+@pytest.mark.parametrize("backbone", sorted(BACKBONES))
+def test_that_gradients_flow_only_through_the_paths_a_variant_has(variant, depth_matters, events_matter, backbone):
     torch.manual_seed(0)
-    net = StudentNet(StudentConfig(variant=variant, image_size_px=S)).eval()
+    net = StudentNet(StudentConfig(variant=variant, image_size_px=S, backbone=backbone)).eval()
     d, b, s = _inputs()
     d.requires_grad_(True)
     b.requires_grad_(True)
@@ -173,3 +175,25 @@ def test_that_a_checkpoint_from_before_the_pooling_field_loads_as_averaged_token
     assert torch.allclose(loaded(*x), old(*x), atol=1e-6)
     with pytest.raises(ValueError, match="pooling must be"):
         StudentConfig(pooling="max")
+
+
+def test_that_the_small_cnn_backbone_keeps_the_token_grid_exports_with_parity_and_refuses_imagenet_weights(tmp_path):
+    import numpy as np
+
+    from policy.export import check_parity, export_onnx
+
+    torch.manual_seed(0)
+    net = StudentNet(StudentConfig(image_size_px=96, backbone="small_cnn", head="bins")).eval()
+    d, b, s = (torch.rand(2, 3, 96, 96), (torch.rand(2, 3, 96, 96) > 0.8).float(), torch.rand(2, STATE_DIM))
+    tokens = net._tokens(net.depth_backbone, d, net.depth_pos)
+    assert tokens.shape == (2, (96 // 32) ** 2, BACKBONES["small_cnn"])  # stride 32, as the MobileNet's
+    assert sum(p.numel() for p in net.depth_backbone.parameters()) < 0.15 * sum(
+        p.numel() for p in StudentNet(StudentConfig(image_size_px=96)).depth_backbone.parameters())
+    path = export_onnx(net, tmp_path / "small.onnx")
+    assert check_parity(net, path, d.numpy(), b.numpy(), s.numpy()) <= 1e-4
+    torch.save(mobilenet_v3_small(weights=None).state_dict(), tmp_path / "imagenet.pth")
+    with pytest.raises(ValueError, match="MobileNet-V3-Small backbone; this model has 'small_cnn'"):
+        load_backbone_weights(net, tmp_path / "imagenet.pth")
+    with pytest.raises(ValueError, match="unknown backbone 'resnet18'"):
+        StudentConfig(backbone="resnet18")
+    assert np.isfinite(tokens.detach().numpy()).all()
