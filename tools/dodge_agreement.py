@@ -6,7 +6,14 @@ has the sign of the label's, and the mean |y| of both, by the label's |y|; then 
 of predicted and label y per speed. A network that cannot tell left from right scores about
 0.5 sign agreement; one that averages "left" and "right" shrinks its |y|.
 
+Without ``--checkpoint`` it describes the labels themselves, per kind of flight (the expert's
+own, noise-free or noisy, and DAgger's): how often the label's dodge changes side within one
+flight (a sign change between successive labels with |y| > 0.3, ignoring the ones in between),
+and the share of labels with |y| >= 0.5. Labels that change side many times a second cannot be
+predicted from one frame (models/README.md, "Why the student stays far from the expert").
+
     .venv/bin/python tools/dodge_agreement.py --data data/cpu_xy --checkpoint runs/cpu_xy/e9.pt
+    .venv/bin/python tools/dodge_agreement.py --data data/cpu_xy
 """
 from __future__ import annotations
 
@@ -24,11 +31,35 @@ from policy.export import load_student  # noqa: E402
 from policy.train import TrainConfig, InMemorySamples, split_by_scene  # noqa: E402
 
 
+def side_changes(label_y: np.ndarray, threshold: float = 0.3) -> int:
+    """Sign changes between successive labels with |y| > threshold (the others are skipped)."""
+    s = np.sign(label_y[np.abs(label_y) > threshold])
+    return int(np.count_nonzero(s[1:] != s[:-1]))
+
+
+def label_statistics(manifest) -> int:
+    groups: dict[str, list[tuple[int, float, int, int]]] = {}
+    for name, arrays in load_shards(manifest).items():
+        info = next(s for s in manifest.shards if s["name"] == name)
+        kind = "dagger" if name.endswith("_dagger") else (  # policy.collect.Job.name
+            "expert, noise-free" if info.get("repeat", 0) == 0 else "expert, noisy")
+        y, t = np.asarray(arrays["label"])[:, 1], np.asarray(arrays["meta"])[:, 0]
+        groups.setdefault(kind, []).append((side_changes(y), float(t[-1] - t[0]) if len(t) > 1 else 0.0,
+                                            int(np.count_nonzero(np.abs(y) >= 0.5)), len(y)))
+    print(f"{'flights':>22} {'n':>5} {'side changes / flight':>21} {'per s':>6} {'|y| >= 0.5':>10}")
+    for kind, rows in sorted(groups.items()):
+        ch, dur, big, n = (np.array(c, float) for c in zip(*rows))
+        print(f"{kind:>22} {len(rows):5d} {ch.mean():21.2f} {ch.sum() / max(dur.sum(), 1e-9):6.2f} {big.sum() / n.sum():10.2f}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, required=True)
-    ap.add_argument("--checkpoint", type=Path, required=True)
+    ap.add_argument("--checkpoint", type=Path, help="a tools/train checkpoint; without one, label statistics")
     a = ap.parse_args()
+    if a.checkpoint is None:
+        return label_statistics(load_manifest(a.data))
     torch.set_num_threads(1)
     net = load_student(a.checkpoint)
     defaults = TrainConfig(dataset_dir=a.data, out_dir=Path("."))
