@@ -78,8 +78,8 @@ class Companion:
         tel = self.link.tel
         alt = -tel.pos_ned_m[2]
         # course y = local-NED y: the course's centre line runs along +x through the start (home)
-        feats = state_features(tel.vel_ned_m_s, tel.q_frd_to_ned, self.cfg.speed_m_s, alt, self.cfg.course_alt_m,
-                               tel.pos_ned_m[1])[:self.runtime.state_dim]  # a model takes its first n features
+        feats = self.runtime.model_state(state_features(tel.vel_ned_m_s, tel.q_frd_to_ned, self.cfg.speed_m_s, alt,
+                                                        self.cfg.course_alt_m, tel.pos_ned_m[1]))
         t0 = time.process_time()
         try:
             vx, vy = self.runtime.velocity_command(frame.depth, frame.bem, feats, self.cfg.speed_m_s)

@@ -70,6 +70,16 @@ class OnnxPolicyRuntime:
             raise InputError(f"{name} contains NaN or inf")
         return x
 
+    def model_state(self, features: np.ndarray) -> np.ndarray:
+        """The model's state input from ``policy.features.state_features``: its first
+        ``state_dim`` features (features are only ever appended, so a model trained on fewer
+        still flies); fewer than the model needs is an :class:`InputError`."""
+        f = np.asarray(features)
+        if f.ndim != 1 or len(f) < self.state_dim:
+            raise InputError(f"state features must be a vector of at least {self.state_dim} (this model's "
+                             f"fusionfly.state_dim), got shape {f.shape}")
+        return f[:self.state_dim]
+
     def predict(self, depth: np.ndarray, bem: np.ndarray, state: np.ndarray) -> np.ndarray:
         """Unit xy velocity, (B, 2) (or (2,) for unbatched inputs)."""
         s = self.image_size_px

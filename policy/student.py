@@ -33,8 +33,8 @@ class StudentPolicy:
         if f is None:
             raise ValueError("the student needs perception frames (run the runner with a frame source)")
         st = obs.state
-        feats = state_features(st.vel_ned_m_s, st.q_frd_to_ned, obs.v_set_m_s, -st.pos_ned_m[2], obs.hold_alt_m,
-                               st.pos_ned_m[1])[:self.runtime.state_dim]  # appended features: a model takes its first n
+        feats = self.runtime.model_state(state_features(st.vel_ned_m_s, st.q_frd_to_ned, obs.v_set_m_s, -st.pos_ned_m[2],
+                                                        obs.hold_alt_m, st.pos_ned_m[1]))
         vx, vy = self.runtime.velocity_command(quantize_like_the_bus(f.net_depth), np.ascontiguousarray(f.net_bem, dtype=np.float32),
                                                feats, obs.v_set_m_s)
         return Command((vx, vy, math.nan), hold_alt_m=obs.hold_alt_m)

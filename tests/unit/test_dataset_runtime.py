@@ -86,6 +86,12 @@ def test_that_the_runtime_refuses_bad_inputs_and_files_clearly(onnx_file, tmp_pa
         rt.predict(d.astype(np.float64), d, s)
     with pytest.raises(InputError, match="NaN"):
         rt.predict(d, d, np.full(STATE_DIM, np.nan, np.float32))
+    # a model takes the first fusionfly.state_dim of the features (they are only appended)
+    rt.state_dim = 9  # as a 9-feature model of session 5 declares
+    full = np.arange(STATE_DIM, dtype=np.float32)
+    np.testing.assert_array_equal(rt.model_state(full), full[:9])
+    with pytest.raises(InputError, match=r"at least 9 \(this model's fusionfly.state_dim\), got shape \(8,\)"):
+        rt.model_state(full[:8])
     with pytest.raises(ModelFileError, match="expected 'fusion'"):
         OnnxPolicyRuntime(onnx_file, expected_variant="fusion")
     with pytest.raises(ModelFileError, match="not found"):
