@@ -7,8 +7,16 @@ one SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, velocity xy + altitude hold, yaw 0
 heading) stamped with the frame's simulated time, which is also the lockstep answer. The policy
 runs once per frame: a keep-alive resend (no new frame within the period) repeats its command.
 
+Perception is part of the health check: the mission leaves "wait for health" only once the
+first perception frame has arrived, and until then no setpoint is sent at all. Why (session 8):
+a lockstep SITL's clock advances only when a setpoint answers it, and perception's event model
+starts at the first state it receives; answering before perception is up let the clock run
+while perception started, so the BEMs (and the flight of any model that reads events) depended
+on how fast the processes came up. Now the clock stands at t = 0 until perception's first frame,
+whatever order the processes are started in (tools/fly also starts the companion last).
+
 Safety (each with a STATUSTEXT and a log line):
-- frame older than ``max_frame_age_s`` on the autopilot's clock, no frame yet, a policy error or a
+- frame older than ``max_frame_age_s`` on the autopilot's clock, a policy error or a
   NaN output -> zero-velocity hold setpoint at the course altitude;
 - no autopilot telemetry for ``telemetry_timeout_s`` (wall clock) -> stop sending setpoints, so
   the autopilot's offboard-loss failsafe acts (COM_OF_LOSS_T).
@@ -108,12 +116,12 @@ class Companion:
                 log.error("autopilot telemetry lost: no more setpoints (autopilot failsafe takes over)")
             return
         self._silent = False
+        if frame is None:  # perception not up yet: no answer, so a lockstep clock stands (docstring)
+            return
         vel, timed = (0.0, 0.0), False
-        fresh = frame is not None and (tel.sim_ms - frame.t_us / 1000.0) <= self.cfg.max_frame_age_s * 1000.0
+        fresh = (tel.sim_ms - frame.t_us / 1000.0) <= self.cfg.max_frame_age_s * 1000.0
         if self.phase == Phase.FLY and (self.cfg.mission == "auto" or tel.offboard):
-            if frame is None:
-                self._hold("no perception frame yet")
-            elif not fresh:
+            if not fresh:
                 self._hold(f"perception frame {tel.sim_ms - frame.t_us / 1000.0:.0f} ms old")
             elif (frame.seq, frame.t_us) == self._cmd_frame:  # a keep-alive resend: that frame's command again
                 vel = self._cmd_vel
@@ -124,8 +132,7 @@ class Companion:
                     self._holding_reason = None
                 self._cmd_frame, self._cmd_vel = (frame.seq, frame.t_us), vel
                 timed = frame.arrival_s >= self._fly_since
-        stamp = frame.t_us // 1000 if frame is not None else max(tel.sim_ms, 0)
-        self.link.setpoint(stamp, vel[0], vel[1], -self.cfg.course_alt_m)
+        self.link.setpoint(frame.t_us // 1000, vel[0], vel[1], -self.cfg.course_alt_m)
         if timed:  # the policy ran on a frame that arrived while flying
             self.frame_to_setpoint_s.append(time.perf_counter() - frame.arrival_s)
         self._last_send = now
@@ -135,7 +142,8 @@ class Companion:
         cfg, tel, link = self.cfg, self.link.tel, self.link
         elapsed = now - self._phase_t
         if self.phase == Phase.WAIT_HEALTH:
-            if tel.sysid is not None and tel.healthy and tel.home and tel.pos_ms >= 0:
+            perception = self.frames.latest() is not None
+            if tel.sysid is not None and tel.healthy and tel.home and tel.pos_ms >= 0 and perception:
                 self._enter(Phase.TAKEOFF if cfg.mission == "auto" else Phase.FLY)
                 if cfg.mission == "auto":
                     link.set_param("MIS_TAKEOFF_ALT", cfg.course_alt_m)
@@ -144,7 +152,8 @@ class Companion:
                     if link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) != M.MAV_RESULT_ACCEPTED:
                         raise CompanionError(f"arming refused: {tel.texts[-1:] or 'no reason given'}")
             elif elapsed > cfg.health_timeout_s:
-                raise CompanionError(f"autopilot not healthy after {cfg.health_timeout_s:.0f} s (heartbeat={tel.sysid is not None}, sensors={tel.healthy}, home={tel.home})")
+                raise CompanionError(f"not ready to fly after {cfg.health_timeout_s:.0f} s (heartbeat={tel.sysid is not None}, "
+                                     f"sensors={tel.healthy}, home={tel.home}, perception frame={perception})")
         elif self.phase == Phase.TAKEOFF:
             if tel.mode == (4, 3) and abs(-tel.pos_ned_m[2] - cfg.course_alt_m) < 0.3:
                 self._enter(Phase.PRE_OFFBOARD)

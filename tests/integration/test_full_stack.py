@@ -144,11 +144,12 @@ def test_that_mavsdk_sees_offboard_flight_and_stale_frames_make_the_companion_ho
     assert codes["sitl"] == 0 and codes["perception"] == 0, codes
 
 
-def test_that_a_lockstep_clock_stands_at_zero_until_perception_has_started(tmp_path):
-    """tools/fly starts the companion only after perception's first frame (Stack.wait_for_frame).
-    Until someone answers it, a lockstep SITL's clock stands at t = 0, so perception's event
-    model always starts there and a lockstep flight does not depend on how fast the processes
-    came up (before, a slow perception start changed the BEMs, and the flight, of a fusion model)."""
+def test_that_a_lockstep_clock_stands_at_zero_until_perception_has_started(tmp_path, model_path):
+    """Until someone answers it, a lockstep SITL's clock stands at t = 0, and the companion answers
+    nothing before perception's first frame, even when it is started first. So perception's event
+    model always starts at t = 0 and a lockstep flight does not depend on how fast the processes
+    came up (before, a slow perception start changed the BEMs, and the flight, of a fusion model).
+    tools/fly also starts the companion only after that frame (Stack.wait_for_frame)."""
     import zenoh
 
     from perception.msgs import PerceptionFrame, frame_key
@@ -176,13 +177,19 @@ def test_that_a_lockstep_clock_stands_at_zero_until_perception_has_started(tmp_p
 
         waiter = threading.Thread(target=wait, daemon=True)
         waiter.start()
-        time.sleep(3.0)
-        assert waiter.is_alive() and not frames  # still waiting: no frame, so no companion yet
+        stack.start_companion(model_path, 5.0)  # the wrong order, on purpose
+        time.sleep(5.0)
+        assert waiter.is_alive() and not frames  # still waiting for perception's first frame
+        assert stack.procs["companion"].poll() is None  # the companion is up, and waits for it too
         assert watch.states and all(st.t_us == 0 for st in watch.states)  # the SITL's clock stood still
         stack.procs["perception"].send_signal(signal.SIGCONT)
         waiter.join(90.0)
         assert waited == [None], waited
         assert frames[0] == 0  # the event model started at t = 0
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and max(st.t_us for st in watch.states) < 1_000_000:
+            time.sleep(0.1)
+        assert max(st.t_us for st in watch.states) >= 1_000_000  # the companion answers the clock now
         # a perception process that dies is reported by name instead of waiting forever
         stack.procs["perception"].kill()
         stack.procs["perception"].wait()

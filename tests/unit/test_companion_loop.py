@@ -78,6 +78,50 @@ def test_that_the_policy_runs_once_per_frame_and_a_resend_repeats_its_command(mo
     assert len(comp.frame_to_setpoint_s) == 2 and all(x >= 0 for x in comp.frame_to_setpoint_s)
 
 
+class _Autopilot(_Link):
+    """Healthy and ready, accepting every command (records them)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tel.healthy, self.tel.home, self.tel.pos_ms, self.tel.mode = True, True, 0, (0, 0)
+        self.commands: list[int] = []
+
+    def set_param(self, name: str, value: float) -> None:
+        pass
+
+    def command(self, cmd: int, *params: float) -> int:
+        from autopilot_bridge.telemetry import M
+
+        self.commands.append(cmd)
+        return M.MAV_RESULT_ACCEPTED
+
+
+class _OneFrame(_Frames):
+    def __init__(self) -> None:
+        self.frame = None
+
+    def latest(self):
+        return self.frame
+
+
+def test_that_the_companion_neither_answers_nor_arms_before_perception_s_first_frame(model):
+    """No setpoint (a lockstep clock stands) and no take-off before a frame; then both."""
+    from autopilot_bridge.telemetry import M
+
+    link, frames = _Autopilot(), _OneFrame()
+    comp = Companion(CompanionConfig(model=model, speed_m_s=5.0), link=link, frames=frames)
+    for _ in range(3):
+        comp._advance(time.monotonic())
+        comp._send(time.monotonic(), frames.latest())
+    assert comp.phase == Phase.WAIT_HEALTH and link.sent == [] and link.commands == []
+    frames.frame = _frame(1, 0, np.random.default_rng(1))
+    comp._advance(time.monotonic())
+    comp._send(time.monotonic(), frames.latest())
+    assert comp.phase == Phase.TAKEOFF
+    assert link.commands == [M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert [s[0] for s in link.sent] == [0]  # answered, stamped with the frame's capture time
+
+
 _IMPORT_PROBE = """
 import math, sys
 from pathlib import Path
