@@ -29,10 +29,15 @@ def _bins_net(**kw) -> StudentNet:
 def test_that_every_variant_with_bins_outputs_a_unit_xy_velocity_from_n_bins_logits(variant):
     net = _bins_net(variant=variant)
     x = _inputs()
-    assert net.head_output(*x).shape == (3, 23)
+    logits = net.head_output(*x)
+    assert logits.shape == (3, 23)
     out = net(*x)
     assert out.shape == (3, 2)
     assert torch.allclose(out.norm(dim=1), torch.ones(3), atol=1e-5)
+    # the output is the decoded heading of these logits: within the most likely bin's neighbours
+    torch.testing.assert_close(out, net.decode_bins(logits))
+    heading, k, a = torch.atan2(out[:, 1], out[:, 0]), logits.argmax(dim=1), net.bin_angles
+    assert torch.all(heading >= a[(k - 1).clamp(min=0)] - 1e-6) and torch.all(heading <= a[(k + 1).clamp(max=22)] + 1e-6)
 
 
 def test_that_the_bins_are_the_xy_labellers_candidate_headings():
