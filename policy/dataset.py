@@ -22,6 +22,12 @@ them to three channels (``expand``). A shard is written into a temporary folder 
 then the manifest is rewritten atomically: an interrupted collection leaves either a complete
 shard or none, and resumes from the manifest. On load every file is checked against its
 SHA-256; a corrupt or missing shard is reported and skipped, never used.
+
+Why ``schema_version`` stayed 1 when the state grew from 9 to 10 columns (session 6; decided
+in session 8): the version describes the manifest, and one dataset holds shards of both widths
+(``tools/collect`` appends to it). Each ``state.npy`` states its own width, which
+``load_shards`` reads, so a shard-level difference needs no manifest-level version. A change
+that a shard's own arrays cannot tell apart (a new meaning for an existing column) would bump it.
 """
 from __future__ import annotations
 
