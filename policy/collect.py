@@ -29,6 +29,7 @@ import os
 import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -61,6 +62,9 @@ class CollectConfig:
     first_seed: int = 0
     workers: int = max(1, (os.cpu_count() or 1))
     dagger_model: Path | None = None  # an exported student that drives while the expert labels
+    # more keywords of policy.experts.make_policy for the labeller, sorted (name, value) pairs,
+    # e.g. (("view", "camera"),): the view-limited expert (policy.experts.visible)
+    expert_options: tuple[tuple[str, Any], ...] = ()
     sensor: SensorHeadConfig = field(default_factory=SensorHeadConfig)
 
     def __post_init__(self) -> None:
@@ -75,9 +79,15 @@ class CollectConfig:
     def make_expert(self):
         from policy.experts import make_policy
 
+        kw = dict(self.expert_options)
         if self.expert == "sps":
-            return make_policy("sps", preset="student_xy") if self.expert_directions == "xy" else make_policy("sps")
-        return make_policy(self.expert)
+            return make_policy("sps", preset="student_xy", **kw) if self.expert_directions == "xy" else make_policy("sps", **kw)
+        return make_policy(self.expert, **kw)
+
+    def labeller(self) -> dict[str, Any]:
+        """Who labels this collection, as each shard records it (one dataset, one labeller)."""
+        return {"policy": self.expert, "expert_directions": self.expert_directions,
+                "expert_options": {k: v for k, v in self.expert_options}}
 
 
 @dataclass(frozen=True)
@@ -192,13 +202,19 @@ def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = 
     manifest = load_manifest(cfg.out_dir, cfg.image_size_px, cfg.k_obstacles, create=True)
     if manifest.image_size_px != cfg.image_size_px:
         raise ValueError(f"{cfg.out_dir} holds {manifest.image_size_px} px data; asked for {cfg.image_size_px} px")
+    cfg.make_expert()  # a bad option is an error now, not in a worker
+    mine = cfg.labeller()
+    for shard in manifest.shards:  # resuming skips shards by name: they must have the same labeller
+        theirs = {k: shard.get(k, {} if k == "expert_options" else None) for k in mine}
+        if theirs != mine:
+            raise ValueError(f"{cfg.out_dir} was labelled by {theirs} (shard {shard['name']}), not by {mine}: "
+                             "collect into a new --out")
     todo = [j for j in (jobs if jobs is not None else make_jobs(cfg)) if j.name not in manifest.names()]
     bar = tqdm(total=len(todo), desc="collect", unit="flight", disable=not progress)
 
     def commit(res) -> None:
         job, tmp, n, files, outcome = res
-        info = {"scene": job.scene, "split": "train", "speed_m_s": job.speed_m_s, "repeat": job.repeat,
-                "policy": cfg.expert, "expert_directions": cfg.expert_directions,
+        info = {"scene": job.scene, "split": "train", "speed_m_s": job.speed_m_s, "repeat": job.repeat, **mine,
                 "driver": str(cfg.dagger_model) if job.dagger else cfg.expert, "outcome": outcome}
         manifest.commit(job.name, Path(tmp), n, files, info)
         bar.update(1)

@@ -27,8 +27,17 @@ from typing import Any, Callable, Iterable, Mapping
 
 from tqdm import tqdm
 
-__all__ = ["FlightSpec", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells", "cell_results",
+__all__ = ["FlightSpec", "option_value", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells", "cell_results",
            "policy_label"]
+
+
+def option_value(text: str) -> Any:
+    """A KEY=VALUE option's value as tools/evaluate and tools/collect read it: a JSON number,
+    true/false, or else the text itself."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
 
 
 def policy_label(policy: str, policy_kw: Mapping[str, Any]) -> str:

@@ -108,3 +108,25 @@ def test_that_an_expert_without_an_xy_mode_is_refused_for_xy_labels(tmp_path):
     assert CollectConfig(out_dir=tmp_path, expert="grid", expert_directions="paper").make_expert().name == "grid"
     sps = CollectConfig(out_dir=tmp_path).make_expert()
     assert (sps.cfg.directions, sps.cfg.phi_max_rad) == ("xy", 1.3)
+
+
+def test_that_expert_options_reach_the_labeller_and_a_dataset_keeps_one_labeller(tmp_path):
+    from policy.dataset import load_manifest
+    from policy.experts.visible import ViewLimited
+
+    view = CollectConfig(out_dir=tmp_path, expert_options=(("phi_max_rad", 0.75), ("view", "camera")))
+    labeller = view.make_expert()
+    assert isinstance(labeller, ViewLimited) and labeller.inner.cfg.phi_max_rad == 0.75
+    assert labeller.inner.cfg.directions == "xy"  # still the xy preset underneath
+    with pytest.raises(ValueError, match="has no option 'cone'"):
+        collect(CollectConfig(out_dir=tmp_path / "bad", expert_options=(("cone", 1.0),)), jobs=[], progress=False)
+    # a dataset of the default labeller (a shard recorded as tools/collect records it, without options)
+    m = load_manifest(tmp_path / "data", 32, 8, create=True)
+    m.shards.append({"name": "static-1_v5_r0", "n": 1, "scene": "static:1", "policy": "sps", "expert_directions": "xy",
+                     "files": {}})
+    m.save()
+    with pytest.raises(ValueError, match=r"was labelled by .*'expert_options': \{\}.*collect into a new --out"):
+        collect(CollectConfig(out_dir=tmp_path / "data", image_size_px=32, expert_options=view.expert_options), jobs=[],
+                progress=False)
+    again = collect(CollectConfig(out_dir=tmp_path / "data", image_size_px=32), jobs=[], progress=False)
+    assert again.names() == {"static-1_v5_r0"}  # the same labeller resumes
