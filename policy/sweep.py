@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 from tqdm import tqdm
 
-__all__ = ["FlightSpec", "option_value", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells", "cell_results",
+__all__ = ["FlightSpec", "option_value", "parse_option", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells", "cell_results",
            "policy_label"]
 
 
@@ -38,6 +38,14 @@ def option_value(text: str) -> Any:
         return json.loads(text)
     except json.JSONDecodeError:
         return text
+
+
+def parse_option(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` -> (key, :func:`option_value` of the value); ValueError when it is not one."""
+    key, eq, value = text.partition("=")
+    if not (key and eq and value):
+        raise ValueError(f"{text!r} is not KEY=VALUE")
+    return key, option_value(value)
 
 
 def policy_label(policy: str, policy_kw: Mapping[str, Any]) -> str:

@@ -39,8 +39,9 @@ def side_changes(label_y: np.ndarray, threshold: float = 0.3) -> int:
 
 def label_statistics(manifest) -> int:
     groups: dict[str, list[tuple[int, float, int, int]]] = {}
+    info_of = {s["name"]: s for s in manifest.shards}
     for name, arrays in load_shards(manifest).items():
-        info = next(s for s in manifest.shards if s["name"] == name)
+        info = info_of[name]
         kind = "dagger" if name.endswith("_dagger") else (  # policy.collect.Job.name
             "expert, noise-free" if info.get("repeat", 0) == 0 else "expert, noisy")
         y, t = np.asarray(arrays["label"])[:, 1], np.asarray(arrays["meta"])[:, 0]

@@ -30,24 +30,16 @@ import numpy as np
 from perception.camera import DEFAULT_CAMERA, CameraConfig
 from policy.experts.common import CandidateExpert, ObstacleModel
 from policy.interface import Command, Observation
+from sitl.frames import quat_to_rotmat
 
-__all__ = ["VIEWS", "ViewLimited", "visible_masks", "frd_to_ned_matrix"]
+__all__ = ["VIEWS", "ViewLimited", "visible_masks"]
 
 VIEWS = ("camera",)
 
 
-def frd_to_ned_matrix(q_frd_to_ned) -> np.ndarray:
-    """Rotation matrix (3, 3) of the unit quaternion (w, x, y, z): v_ned = R @ v_frd."""
-    w, x, y, z = (float(c) for c in q_frd_to_ned)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
 def _in_view(rel_frd: np.ndarray, radius_m: np.ndarray, camera: CameraConfig, horizontal_only: bool = False) -> np.ndarray:
     """(N,) bool: discs of ``radius_m`` about points ``rel_frd`` (N, 3, camera frame FRD) that overlap the frustum."""
-    half_v = math.radians(camera.vfov_deg) / 2.0
-    half_h = math.atan(math.tan(half_v) * camera.width_px / camera.height_px)
+    half_v, half_h = math.radians(camera.vfov_deg) / 2.0, math.radians(camera.hfov_deg) / 2.0
     dist = np.linalg.norm(rel_frd[:, :2] if horizontal_only else rel_frd, axis=1)
     ang = np.arcsin(np.clip(radius_m / np.maximum(dist, 1e-9), 0.0, 1.0))  # angular radius
     ok = (np.abs(np.arctan2(rel_frd[:, 1], rel_frd[:, 0])) - ang < half_h) & (dist - radius_m < camera.depth_max_m)
@@ -60,7 +52,7 @@ def visible_masks(model: ObstacleModel, pos_ned_m, q_frd_to_ned, t_s: float,
                   camera: CameraConfig = DEFAULT_CAMERA) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Boolean masks (static spheres, trunks, moving spheres), in ``model``'s order, of the
     obstacles the camera sees from this pose at ``t_s`` (module docstring)."""
-    rot = frd_to_ned_matrix(q_frd_to_ned)
+    rot = quat_to_rotmat(q_frd_to_ned)  # v_ned = rot @ v_frd
     cam = np.asarray(pos_ned_m, dtype=np.float64) + rot @ np.asarray(camera.mount_offset_frd_m, dtype=np.float64)
     static = _in_view((model.sc - cam) @ rot, model.sr, camera)
     axis_pts = np.column_stack([model.cxy, np.full(len(model.cxy), cam[2])])

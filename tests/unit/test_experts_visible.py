@@ -10,9 +10,10 @@ import pytest
 from perception.camera import DEFAULT_CAMERA
 from policy.experts import make_policy
 from policy.experts.common import ObstacleModel
-from policy.experts.visible import ViewLimited, frd_to_ned_matrix, visible_masks
+from policy.experts.visible import ViewLimited, visible_masks
 from policy.interface import Observation
 from sitl.msgs import VehicleState
+from sitl.frames import quat_to_rotmat
 from sitl.world import ConstantVelocitySpheres, Cylinders, Scene, StaticSpheres
 
 POS = np.array([10.0, 0.0, -3.0])
@@ -70,7 +71,7 @@ def test_that_the_view_turns_with_the_vehicle_and_covers_trunks_and_moving_spher
     np.testing.assert_array_equal(seen_moving, [True])
     _, seen_trunks, _ = visible_masks(model, POS, YAW_90, 0.0)
     np.testing.assert_array_equal(seen_trunks, [True, False])  # the nose now points at the first
-    r = frd_to_ned_matrix(YAW_90)
+    r = quat_to_rotmat(YAW_90)
     np.testing.assert_allclose(r @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
 
 
