@@ -91,7 +91,10 @@ def test_that_frames_carry_the_timestamp_and_pose_of_the_state_they_were_rendere
     for f in matched:
         st = states[f.t_us]
         assert f.pos_ned_m == st.pos_ned_m and f.q_frd_to_ned == st.q_frd_to_ned
-        assert f.depth.shape == f.bem.shape == (96, 96) and f.n_subframes >= 1
+        assert f.depth.shape == f.bem.shape == (96, 96)
+        # the head's first frame has no window behind it (n_subframes 0, an all-zero BEM, see
+        # perception/msgs.py); every later one rendered at least one sub-frame
+        assert f.n_subframes >= 1 if f.seq > 0 else (f.n_subframes == 0 and not f.bem.any())
         assert 0.0 <= float(f.depth.min()) and float(f.depth.max()) <= 1.0
         assert (f.width_px, f.height_px) == (320, 240)
 
