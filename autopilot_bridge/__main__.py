@@ -28,10 +28,13 @@ def main(cfg: CompanionConfig) -> int:
         rc = comp.run()
         ms = 1000.0 * comp.decision_cpu_s / max(comp.decisions, 1)
         print(f"companion: {comp.exit_reason or 'stopped'}; {comp.decisions} decisions, {ms:.2f} ms CPU each", flush=True)
-        d = sorted(x for x in comp.frame_to_setpoint_s if x == x)
-        if d:
-            print(f"companion: frame arrival -> setpoint sent: p50 {1e3 * d[len(d) // 2]:.2f} ms, "
-                  f"p99 {1e3 * d[min(len(d) - 1, int(0.99 * len(d)))]:.2f} ms over {len(d)} frames", flush=True)
+        for what, xs in (("frame arrival -> setpoint sent", comp.frame_to_setpoint_s),
+                         ("  of which arrival -> taken by the loop", comp.frame_to_loop_s),
+                         ("  of which the policy (wall)", comp.policy_wall_s)):
+            d = sorted(x for x in xs if x == x)
+            if d:
+                print(f"companion: {what}: p50 {1e3 * d[len(d) // 2]:.2f} ms, "
+                      f"p99 {1e3 * d[min(len(d) - 1, int(0.99 * len(d)))]:.2f} ms over {len(d)} frames", flush=True)
         return rc
     finally:
         comp.close()

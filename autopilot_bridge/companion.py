@@ -71,6 +71,11 @@ class Companion:
         self.decision_cpu_s = 0.0
         # per new frame flown: its arrival here -> its setpoint sent (wall s; the last ~5 min at 30 Hz)
         self.frame_to_setpoint_s: collections.deque[float] = collections.deque(maxlen=10_000)
+        # the same frames split: arrival -> taken by the loop, and the policy's wall time (s)
+        self.frame_to_loop_s: collections.deque[float] = collections.deque(maxlen=10_000)
+        self.policy_wall_s: collections.deque[float] = collections.deque(maxlen=10_000)
+        self._picked_s = float("nan")  # time.perf_counter() when the loop took the current frame
+        self._policy_s = float("nan")
         self._stop = False
         self.exit_reason = ""
 
@@ -88,7 +93,7 @@ class Companion:
         # course y = local-NED y: the course's centre line runs along +x through the start (home)
         feats = self.runtime.model_state(state_features(tel.vel_ned_m_s, tel.q_frd_to_ned, self.cfg.speed_m_s, alt,
                                                         self.cfg.course_alt_m, tel.pos_ned_m[1]))
-        t0 = time.process_time()
+        t0, w0 = time.process_time(), time.perf_counter()
         try:
             vx, vy = self.runtime.velocity_command(frame.depth, frame.bem, feats, self.cfg.speed_m_s)
         except Exception as e:  # any runtime failure: hold, say why
@@ -96,6 +101,7 @@ class Companion:
             return None
         finally:
             self.decision_cpu_s += time.process_time() - t0
+            self._policy_s = time.perf_counter() - w0
             self.decisions += 1
         if not (math.isfinite(vx) and math.isfinite(vy)):
             self._hold("policy output NaN")
@@ -135,6 +141,8 @@ class Companion:
         self.link.setpoint(frame.t_us // 1000, vel[0], vel[1], -self.cfg.course_alt_m)
         if timed:  # the policy ran on a frame that arrived while flying
             self.frame_to_setpoint_s.append(time.perf_counter() - frame.arrival_s)
+            self.frame_to_loop_s.append(self._picked_s - frame.arrival_s)
+            self.policy_wall_s.append(self._policy_s)
         self._last_send = now
 
     # ------------------------------------------------------------------ mission
@@ -203,6 +211,7 @@ class Companion:
                 # OFFBOARD is made on the frame of that instant, not on the one before it)
                 self._advance(time.monotonic())
                 frame = self.frames.latest()
+                self._picked_s = time.perf_counter()
                 new_frame = frame is not None and frame.seq != self._last_frame_seq
                 now = time.monotonic()
                 if new_frame or now - self._last_send >= period:

@@ -137,6 +137,12 @@ class SitlServer:
         sim.step()
         if sim.commander.nav_state != self._hb_nav:
             self._mode_heartbeat()
+        # the state rate, plus every control-period boundary (the perception frame grid). Published
+        # before the MAVLink telemetry is built and sent: the state starts perception's render,
+        # the first stage of the frame-to-setpoint latency (tools/bench companion), while the
+        # telemetry is needed only when the frame reaches the companion, milliseconds later
+        if self.bus is not None and (sim.steps % self._state_every == 0 or sim.steps % self._control_steps == 0):
+            self.bus.publish(sim.vehicle_state(self.bus.seq))
         t = sim.t_us
         built: dict[int, M.MAVLink_message] = {}  # a message due on both links is built once
         for link in self.links:
@@ -151,9 +157,6 @@ class SitlServer:
             msg = M.MAVLink_statustext_message(st.severity, st.text.encode())
             for link in self.links:
                 link.send(msg)
-        # the state rate, plus every control-period boundary (the perception frame grid)
-        if self.bus is not None and (sim.steps % self._state_every == 0 or sim.steps % self._control_steps == 0):
-            self.bus.publish(sim.vehicle_state(self.bus.seq))
 
     def _lockstep_boundary(self, resend: bool = False) -> None:
         sim = self.sim

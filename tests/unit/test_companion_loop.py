@@ -76,6 +76,8 @@ def test_that_the_policy_runs_once_per_frame_and_a_resend_repeats_its_command(mo
     assert v1 == v1b and v1 != v2 and v1[2] == -3.0  # the same command again; altitude held
     assert abs(np.hypot(v1[0], v1[1]) - 5.0) < 1e-4  # unit xy direction scaled by v_set
     assert len(comp.frame_to_setpoint_s) == 2 and all(x >= 0 for x in comp.frame_to_setpoint_s)
+    # the policy's share of each frame's latency: the one call it timed, within the whole
+    assert len(comp.policy_wall_s) == 2 and all(0 < p <= t for p, t in zip(comp.policy_wall_s, comp.frame_to_setpoint_s))
 
 
 class _Autopilot(_Link):
