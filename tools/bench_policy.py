@@ -43,8 +43,13 @@ from policy.features import STATE_DIM  # noqa: E402
 from policy.runtime import OnnxPolicyRuntime  # noqa: E402
 
 
-def onnx_latency(path: Path, decisions: int, seed: int = 0) -> tuple[float, float, int]:
-    """(p50 ms, p99 ms, image size) of OnnxPolicyRuntime.predict, one thread, batch 1."""
+def onnx_latency(path: Path, decisions: int, seed: int = 0, pace_hz: float = 0.0) -> tuple[float, float, int]:
+    """(p50 ms, p99 ms, image size) of OnnxPolicyRuntime.predict, one thread, batch 1.
+
+    ``pace_hz`` > 0: idle (sleep) between decisions so they start at that rate, as in flight,
+    where the companion waits for the next frame. On this 2-core VM a decision that follows
+    33 ms of idling took about twice as long as one straight after another (session 9), so the
+    back-to-back figure alone understates what a flight sees (tools/bench companion)."""
     rt = OnnxPolicyRuntime(path, threads=1)
     s = rt.image_size_px
     rng = np.random.default_rng(seed)
@@ -58,6 +63,8 @@ def onnx_latency(path: Path, decisions: int, seed: int = 0) -> tuple[float, floa
         t0 = time.perf_counter()
         rt.predict(depth, bem, state)
         ts[i] = time.perf_counter() - t0
+        if pace_hz > 0:
+            time.sleep(max(0.0, 1.0 / pace_hz - ts[i]))
     return float(np.percentile(ts, 50) * 1e3), float(np.percentile(ts, 99) * 1e3), s
 
 
@@ -150,6 +157,8 @@ def main(a: argparse.Namespace) -> int:
         tmp = Path(tmp)
         p50, p99, size = onnx_latency(model, a.decisions)
         rows.append((f"{model.name} (shipped, {size} px, fp32)", p50, p99))
+        p50_paced, p99_paced, _ = onnx_latency(model, min(a.decisions, 300), pace_hz=30.0)
+        rows.append(("  the same, paced at 30 Hz (idle between decisions)", p50_paced, p99_paced))
         big = export_random(224, tmp)
         p50_224 = p99_224 = None
         if big is not None:
@@ -160,7 +169,8 @@ def main(a: argparse.Namespace) -> int:
         if q is not None:
             p50_q, p99_q, _ = onnx_latency(q, a.decisions)
             rows.append((f"{model.name} int8 (dynamic; reference only)", p50_q, p99_q))
-    print(f"ONNX latency per decision, onnxruntime, 1 thread, batch 1, {a.decisions} decisions:")
+    print(f"ONNX latency per decision, onnxruntime, 1 thread, batch 1, {a.decisions} decisions back to back "
+          f"({min(a.decisions, 300)} when paced):")
     for name, p50_, p99_ in rows:
         print(f"  {name:50} p50 {p50_:7.2f} ms   p99 {p99_:7.2f} ms")
     print("  reference (issue 5): vitfly ViT+LSTM ~25 ms, evfly ~73 ms on a 12-core CPU; target p50 <= 4 ms")
@@ -196,6 +206,7 @@ def main(a: argparse.Namespace) -> int:
         "student_success_5": st5, "expert_success_5": ex5,
         "student_success_17": rate[("student", 17.0)], "expert_success_17": rate[("sps", 17.0)],
         "onnx_image_size_px": size,
+        "onnx_p50_ms_paced_30hz": round(p50_paced, 3), "onnx_p99_ms_paced_30hz": round(p99_paced, 3),
         "onnx_p50_ms_224": None if p50_224 is None else round(p50_224, 3),
         "onnx_p99_ms_224": None if p99_224 is None else round(p99_224, 3),
         "onnx_p50_ms_int8": None if p50_q is None else round(p50_q, 3),
