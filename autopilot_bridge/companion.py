@@ -198,13 +198,16 @@ class Companion:
         """Fly until the goal (auto) or until stopped; 0 on success, 3 on a mission failure."""
         period = 1.0 / self.cfg.setpoint_rate_hz
         t_start = time.monotonic()
+        fd = self.link.fileno() if hasattr(self.link, "fileno") else None
+        fds = () if fd is None else (fd,)
         try:
             while not self._stop and self.phase != Phase.DONE:
                 now = time.monotonic()
                 self.link.heartbeat(now)
-                # sleep on the frame queue, not the MAVLink socket: a new frame wakes the loop at
-                # once (telemetry waits at most 5 ms; it streams at 30-50 Hz anyway)
-                self.frames.wait(min(0.005, period))
+                # sleep on the frame queue and the MAVLink socket together: a new frame wakes the
+                # loop at once, and telemetry is parsed as it arrives, not on the frame's path
+                # (autopilot_bridge/frames.py); a link without a descriptor is polled every 5 ms
+                self.frames.wait(min(0.005, period), fds)
                 self.link.poll(timeout_s=0.0)
                 # the mission step first: its commands (take-off, OFFBOARD) wait for their ACK,
                 # and the frame taken after them is the newest (so the first policy decision in

@@ -3,10 +3,19 @@
 The subscriber callback decodes each payload and replaces the previous frame: a companion that
 falls behind drops old frames, never queues them (DESIGN.md). Bad payloads are counted and
 logged, never raised into the loop.
+
+Each accepted frame also writes one byte to a pipe, so the companion's loop can sleep in one
+``select`` on the pipe and the MAVLink socket together (:meth:`LatestFrame.wait` with
+``also_fds``). Why (session 9): with a sleep on the frame alone, the telemetry sent at a
+control instant (about 2 ms before that instant's frame, which perception still has to
+render) was often parsed only after the frame had woken the loop, on the frame-to-setpoint
+path; woken by the socket, the loop parses it while perception renders.
 """
 from __future__ import annotations
 
 import logging
+import os
+import select
 import threading
 import time
 from dataclasses import dataclass
@@ -40,6 +49,9 @@ class LatestFrame:
     def __init__(self, vehicle: str, connect: tuple[str, ...] = (), listen: tuple[str, ...] = ()) -> None:
         self._lock = threading.Lock()
         self._arrived = threading.Event()  # set by each accepted frame, cleared by wait()
+        self._wake_r, self._wake_w = os.pipe()  # one byte per accepted frame (wait's select)
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
         self._frame: Frame | None = None
         self.received = 0
         self.bad = 0
@@ -58,11 +70,28 @@ class LatestFrame:
             if self._frame is None or frame.t_us >= self._frame.t_us:
                 self._frame = frame
                 self._arrived.set()
+                try:
+                    os.write(self._wake_w, b"\0")
+                except (BlockingIOError, OSError):  # the pipe is full (nobody waits) or closed
+                    pass
             self.received += 1
 
-    def wait(self, timeout_s: float) -> bool:
-        """Block until a new frame arrives or ``timeout_s`` passes; True if one did."""
-        got = self._arrived.wait(timeout_s)
+    def wait(self, timeout_s: float, also_fds: tuple[int, ...] = ()) -> bool:
+        """Block until a new frame arrives, one of ``also_fds`` is readable, or ``timeout_s``
+        passes; True if a new frame arrived since the last call."""
+        if also_fds and not self._arrived.is_set():
+            try:
+                select.select([self._wake_r, *also_fds], [], [], timeout_s)
+            except InterruptedError:
+                pass
+        elif not also_fds:
+            self._arrived.wait(timeout_s)
+        try:
+            while os.read(self._wake_r, 4096):
+                pass
+        except BlockingIOError:
+            pass
+        got = self._arrived.is_set()
         self._arrived.clear()
         return got
 
@@ -75,3 +104,5 @@ class LatestFrame:
             self._sub.undeclare()
         finally:
             self.session.close()
+            os.close(self._wake_r)
+            os.close(self._wake_w)

@@ -56,6 +56,11 @@ class AutopilotLink:
     def close(self) -> None:
         self.conn.close()
 
+    def fileno(self) -> int | None:
+        """The link's file descriptor for ``select`` (UDP, TCP, serial), or None if it has none."""
+        fd = getattr(self.conn, "fd", None)
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
     def heartbeat(self, now: float) -> None:
         if now >= self._hb_next:
             self._hb_next = now + 1.0

@@ -164,3 +164,51 @@ def test_that_the_companion_runs_a_decision_with_numpy_onnxruntime_pymavlink_and
                                  "autopilot_bridge.config", "autopilot_bridge.frames", "autopilot_bridge.telemetry",
                                  "perception", "perception.msgs", "policy", "policy.features", "policy.runtime",
                                  "sitl", "sitl.bus", "sitl.msgs"}, ours
+
+
+def test_that_the_frame_wait_wakes_on_a_new_frame_and_on_a_readable_link():
+    """LatestFrame.wait over a real Zenoh session on loopback: a published frame wakes it (True,
+    and the frame is the latest), a readable descriptor (the MAVLink socket's stand-in) wakes it
+    without a frame (False), and a frame is reported once."""
+    import socket
+
+    import zenoh
+
+    from autopilot_bridge.frames import LatestFrame
+    from perception.msgs import PerceptionFrame
+    from sitl.bus import zenoh_config
+
+    endpoint = "tcp/127.0.0.1:17491"
+    frames = LatestFrame("quadw", listen=(endpoint,))
+    a, b = socket.socketpair()
+    try:
+        with zenoh.open(zenoh_config(connect=(endpoint,))) as session:
+            pub = session.declare_publisher("fusionfly/quadw/perception/frame")
+            msg = PerceptionFrame.from_network_input(7, 233_333, (1.0, 0.0, -3.0), (1.0, 0.0, 0.0, 0.0),
+                                                     np.full((SIZE, SIZE), 0.5), np.zeros((SIZE, SIZE)),
+                                                     width_px=320, height_px=240, n_subframes=3,
+                                                     depth_min_m=0.1, depth_max_m=20.0)
+            deadline = time.monotonic() + 10.0
+            while frames.latest() is None:  # the subscription is matched once a put arrives
+                assert time.monotonic() < deadline, "no frame arrived over loopback"
+                pub.put(msg.encode())
+                frames.wait(0.05, (a.fileno(),))
+            assert frames.latest().seq == 7 and frames.latest().t_us == 233_333
+            for _ in range(50):  # let puts still in flight arrive
+                if not frames.wait(0.2, (a.fileno(),)):
+                    break
+            b.send(b"x")  # telemetry arrives: the wait ends, with no new frame
+            t0 = time.monotonic()
+            assert frames.wait(30.0, (a.fileno(),)) is False and time.monotonic() - t0 < 15.0
+            a.recv(1)
+            pub.put(PerceptionFrame.from_network_input(8, 266_667, (1.2, 0.0, -3.0), (1.0, 0.0, 0.0, 0.0),
+                                                       np.full((SIZE, SIZE), 0.5), np.zeros((SIZE, SIZE)),
+                                                       width_px=320, height_px=240, n_subframes=3,
+                                                       depth_min_m=0.1, depth_max_m=20.0).encode())
+            assert frames.wait(30.0, (a.fileno(),)) is True and frames.latest().seq == 8
+            assert frames.wait(0.05, (a.fileno(),)) is False  # nothing new since: reported once
+            pub.undeclare()
+    finally:
+        frames.close()
+        a.close()
+        b.close()
