@@ -18,16 +18,26 @@ __all__ = ["zenoh_config", "StateBus"]
 log = logging.getLogger("sitl.bus")
 
 
+LOOPBACK_LISTEN = "tcp/127.0.0.1:0"  # a peer's listener when none is given: loopback, any free port
+
+
 def zenoh_config(connect: tuple[str, ...] = (), listen: tuple[str, ...] = ()) -> zenoh.Config:
-    """A peer-mode config; with explicit endpoints, multicast scouting is switched off."""
+    """A peer-mode config; with explicit endpoints, multicast scouting is switched off.
+
+    Without ``listen``, the peer listens on :data:`LOOPBACK_LISTEN`. Why (session 9): a
+    zenoh peer's own default is ``tcp/[::]:0``, every interface, so a companion or perception
+    process that only meant to connect opened a port to the network. On loopback the peers of
+    one machine still reach each other directly (gossip tells them the listener), so frames go
+    perception -> companion, not through the SITL's session. Give ``listen`` for a peer on
+    another machine (README "Deployment").
+    """
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     if connect or listen:
         conf.insert_json5("scouting/multicast/enabled", "false")
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen) or [LOOPBACK_LISTEN]))
     return conf
 
 
