@@ -62,7 +62,8 @@ class SitlServer:
         self._state_every = max(1, round(rate / cfg.state_rate_hz))
         self._control_steps = round(rate / cfg.lockstep_rate_hz)  # physics steps per control period
         self._stop = False
-        self._latency: list[tuple[int, float]] | None = [] if cfg.latency_log is not None else None
+        # (stamp ms, arrival µs on the continuous simulated clock, nav_state at arrival)
+        self._latency: list[tuple[int, float, int]] | None = [] if cfg.latency_log is not None else None
         self._wall0, self._sim0_us = time.monotonic(), 0
         self._hb_nav = self.sim.commander.nav_state
         self._hb_next = 0.0
@@ -90,7 +91,8 @@ class SitlServer:
     def close(self) -> None:
         if getattr(self, "_latency", None) is not None:
             # stamp = the frame's capture time (ms); latency = arrival - stamp on the simulated clock
-            lines = ["stamp_ms,arrival_us,latency_ms"] + [f"{s},{a:.0f},{(a - s * 1000) / 1000:.3f}" for s, a in self._latency]
+            lines = ["stamp_ms,arrival_us,latency_ms,nav_state"] + [
+                f"{s},{a:.0f},{(a - s * 1000) / 1000:.3f},{n}" for s, a, n in self._latency]
             self.cfg.latency_log.write_text("\n".join(lines) + "\n")
         for link in self.links:
             link.close()
@@ -106,7 +108,7 @@ class SitlServer:
         if self._latency is not None and time_boot_ms > 0 and not self.cfg.lockstep:
             # arrival on the continuous simulated clock (the integer step clock is 3.3 ms coarse)
             now_us = self._sim0_us + (time.monotonic() - self._wall0) * self.cfg.speed_factor * 1e6
-            self._latency.append((time_boot_ms, now_us))
+            self._latency.append((time_boot_ms, now_us, self.sim.commander.nav_state))
 
     def _poll(self, timeout_s: float) -> None:
         if timeout_s > 0:

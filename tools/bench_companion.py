@@ -2,8 +2,11 @@
 """Benchmark the deployed stack on loopback: frame-to-setpoint latency, companion cost, lockstep speed.
 
 1. Real time: SITL + perception + companion fly a course; the SITL logs, for every stamped
-   setpoint, its arrival on the continuous simulated clock; latency = first arrival for a stamp
-   - the frame's capture time (the stamp). Includes rendering, Zenoh, inference and MAVLink.
+   setpoint, its arrival on the continuous simulated clock and the flight mode; latency = first
+   arrival for a stamp - the frame's capture time (the stamp). Includes rendering, Zenoh,
+   inference and MAVLink. The headline p50/p99 count the frames flown in OFFBOARD, where the
+   policy runs on each (session 9; before, take-off's hold setpoints, answered without
+   inference, were counted too: they are still printed, as "every frame").
    The flight ends by the course rules (collision, out of bounds, the goal; tools/stack.py
    FlightWatch) or after ``--seconds``; only the frames until then count.
 2. The companion's CPU per decision (it prints it) and its peak resident memory (VmHWM).
@@ -75,18 +78,33 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, r
             break
     watch.close()
     stack.stop(grace_s=30.0)
-    lat = pd.read_csv(lat_csv)
-    # one sample per frame: its first setpoint (the companion re-sends the last command to keep
-    # >= 20 Hz when no new frame came, and those repeats are not new decisions)
-    lat = lat[lat.stamp_ms > 0]
-    if t_end_us is not None:  # frames of the flight only (after a collision the course is over)
-        lat = lat[lat.stamp_ms <= t_end_us / 1000.0]
-    flying = lat.groupby("stamp_ms").latency_ms.min().to_numpy()
     m = re.search(r"(\d+) decisions, ([\d.]+) ms CPU each", (tmp / "companion.log").read_text())
-    return {"latency_p50_ms": float(np.percentile(flying, 50)), "latency_p99_ms": float(np.percentile(flying, 99)),
-            "n_setpoints": int(len(flying)), "companion_rss_mb": rss,
+    return {**latency_figures(pd.read_csv(lat_csv), t_end_us), "companion_rss_mb": rss,
             "decision_cpu_ms": float(m.group(2)) if m else float("nan"), "decisions": int(m.group(1)) if m else 0,
             "outcome": ended[0] if ended else f"still flying after {seconds:g} s"}
+
+
+OFFBOARD_NAV_STATE = 14
+
+
+def latency_figures(lat: pd.DataFrame, t_end_us: int | None) -> dict:
+    """p50/p99 of frame capture -> first setpoint at the SITL, one sample per frame (the
+    companion re-sends the last command to keep >= 20 Hz when no new frame came, and those
+    repeats are not new decisions), frames until ``t_end_us`` (after a collision the course is
+    over). The headline is the frames flown in OFFBOARD, where the policy runs on each; the
+    frames of take-off and the pre-OFFBOARD stream get a hold setpoint without inference and
+    are reported apart (``_all``: every frame)."""
+    lat = lat[lat.stamp_ms > 0]
+    if t_end_us is not None:
+        lat = lat[lat.stamp_ms <= t_end_us / 1000.0]
+    first = lat.sort_values("arrival_us", kind="stable").groupby("stamp_ms").first()
+    every = first.latency_ms.to_numpy()
+    fly = first[first.nav_state == OFFBOARD_NAV_STATE].latency_ms.to_numpy() if "nav_state" in first else every
+    if len(fly) == 0:
+        raise RuntimeError("no frame was answered in OFFBOARD: the companion never flew the policy")
+    return {"latency_p50_ms": float(np.percentile(fly, 50)), "latency_p99_ms": float(np.percentile(fly, 99)),
+            "n_setpoints": int(len(fly)), "latency_all_p50_ms": float(np.percentile(every, 50)),
+            "latency_all_p99_ms": float(np.percentile(every, 99)), "n_setpoints_all": int(len(every))}
 
 
 def lockstep(model: Path, scene: str, speed: float, tmp: Path, render_threads: int, run: int = 0) -> dict[str, float]:
@@ -148,9 +166,11 @@ def main() -> int:
         outcomes = sorted({x["outcome"] for x in runs})
     print(f"{'measure':48s} {'value':>12s}   target")
     print(f"real-time flight: {a.scene} at {a.speed_mps:g} m/s, outcome {rt['outcome']}; "
-          f"{rt['n_setpoints']} frames until then")
-    print(f"{'frame capture -> setpoint at SITL, p50':48s} {rt['latency_p50_ms']:10.2f} ms")
+          f"{rt['n_setpoints']} frames flown in OFFBOARD until then ({rt['n_setpoints_all']} in all)")
+    print(f"{'frame capture -> setpoint at SITL, p50':48s} {rt['latency_p50_ms']:10.2f} ms   (OFFBOARD: the policy ran)")
     print(f"{'frame capture -> setpoint at SITL, p99':48s} {rt['latency_p99_ms']:10.2f} ms   <= 10 ms")
+    print(f"{'  every frame incl. take-off holds, p50 / p99':48s} {rt['latency_all_p50_ms']:7.2f} / "
+          f"{rt['latency_all_p99_ms']:.2f} ms")
     print(f"{'companion CPU per decision':48s} {rt['decision_cpu_ms']:10.2f} ms   ({rt['decisions']} decisions)")
     print(f"{'companion peak RSS':48s} {rt['companion_rss_mb']:10.1f} MB")
     print(f"{'full stack lockstep real-time factor, OFFBOARD':48s} {rtf['rtf_offboard']:10.2f} x    >= 2x"
@@ -161,7 +181,9 @@ def main() -> int:
     print(json.dumps({"latency_p50_ms": round(rt["latency_p50_ms"], 3), "latency_p99_ms": round(rt["latency_p99_ms"], 3),
                       "companion_rss_mb": round(rt["companion_rss_mb"], 1), "rtf_full_stack": round(rtf["rtf_offboard"], 3),
                       "rtf_end_to_end": round(rtf["rtf_end_to_end"], 3),
-                      "decision_cpu_ms": round(rt["decision_cpu_ms"], 3), "lockstep_spread_m": spread}))
+                      "decision_cpu_ms": round(rt["decision_cpu_ms"], 3), "lockstep_spread_m": spread,
+                      "latency_all_p50_ms": round(rt["latency_all_p50_ms"], 3),
+                      "latency_all_p99_ms": round(rt["latency_all_p99_ms"], 3), "frames_offboard": rt["n_setpoints"]}))
     return 0
 
 
