@@ -170,6 +170,7 @@ class _StateQueue:
         self.arrival: dict[int, float] = {}  # t_us -> wall time of arrival (the last 64 states)
 
     def on_sample(self, sample: zenoh.Sample) -> None:
+        arrival = time.perf_counter()  # before decoding: the decode is on the frame's path too
         try:
             st = VehicleState.decode(sample.payload.to_bytes())
         except StateDecodeError as e:
@@ -178,7 +179,7 @@ class _StateQueue:
             return
         with self._cv:
             self._q.append(st)
-            self.arrival[st.t_us] = time.perf_counter()
+            self.arrival[st.t_us] = arrival
             if len(self.arrival) > 64:
                 self.arrival.pop(next(iter(self.arrival)))
             self._cv.notify()
@@ -239,10 +240,13 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
     last_payload = b""
     seq = 0
     delays: collections.deque[float] = collections.deque(maxlen=10_000)  # the last ~5 min at 30 Hz
+    to_loop: collections.deque[float] = collections.deque(maxlen=10_000)  # of which: arrival -> taken
+    windows: collections.deque[float] = collections.deque(maxlen=10_000)  # of which: the window's wall time
     while not stop.is_set() and not (cfg.max_windows and seq >= cfg.max_windows):
         st = queue.get(0.1)
         if st is None:
             continue
+        taken = time.perf_counter()
         if last is not None and st.t_us in (last.t_us, prev_t_us):
             if st.t_us == last_frame_t_us:
                 pub.put(last_payload)  # a repeated state: nothing new to render, say it again
@@ -251,6 +255,7 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
             out = head.reset(scene, st)  # first state, or the SITL's clock restarted
         elif st.t_us + 1 >= next_frame_us:  # 1 µs: the SITL's integer clock floors the grid
             out = head.window(scene, st, n_subframes=span_n)
+            windows.append(time.perf_counter() - taken)
         elif cfg.lockstep:
             # no latency to hide: a window spans control instant to control instant, rendered
             # as the in-process runner renders it (policy.frames)
@@ -278,10 +283,13 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
         t_in = queue.arrival.get(st.t_us)
         if t_in is not None:
             delays.append(time.perf_counter() - t_in)
-    if delays:
-        d = sorted(delays)
-        log.info("state arrival -> frame published: p50 %.2f ms, p99 %.2f ms over %d frames",
-                 1e3 * d[len(d) // 2], 1e3 * d[min(len(d) - 1, int(0.99 * len(d)))], len(d))
+            to_loop.append(taken - t_in)
+    for what, xs in (("state arrival -> frame published", delays), ("  of which arrival -> taken by the loop", to_loop),
+                     ("  of which the window (render, events, BEM)", windows)):
+        if xs:
+            d = sorted(xs)
+            log.info("%s: p50 %.2f ms, p99 %.2f ms over %d frames", what,
+                     1e3 * d[len(d) // 2], 1e3 * d[min(len(d) - 1, int(0.99 * len(d)))], len(d))
     return seq
 
 
