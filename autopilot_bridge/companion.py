@@ -38,6 +38,9 @@ from policy.runtime import OnnxPolicyRuntime
 __all__ = ["Companion", "Phase", "CompanionError"]
 
 log = logging.getLogger("autopilot_bridge")
+# the mission step's period when no new frame comes (health and timeout checks, all in wall
+# seconds); with frames it runs once per frame
+MISSION_IDLE_S = 0.5
 
 
 class CompanionError(RuntimeError):
@@ -65,6 +68,7 @@ class Companion:
         self._cmd_frame, self._cmd_vel = (-1, -1), (0.0, 0.0)  # the last frame (seq, t_us) the policy ran on, its command
         self._fly_since = float("inf")  # time.perf_counter() when FLY began
         self._pre_offboard_ms = -1
+        self._last_advance = 0.0  # time.monotonic() of the last mission step
         self._holding_reason: str | None = None
         self._silent = False
         self.decisions = 0
@@ -165,12 +169,12 @@ class Companion:
         elif self.phase == Phase.TAKEOFF:
             if tel.mode == (4, 3) and abs(-tel.pos_ned_m[2] - cfg.course_alt_m) < 0.3:
                 self._enter(Phase.PRE_OFFBOARD)
-                self._pre_offboard_ms = tel.sim_ms
+                self._pre_offboard_ms = self._mission_ms()
             elif elapsed > cfg.takeoff_timeout_s:
                 raise CompanionError(f"take-off did not complete within {cfg.takeoff_timeout_s:.0f} s (mode {tel.mode}, "
                                      f"altitude {-tel.pos_ned_m[2]:.1f} m)")
         elif self.phase == Phase.PRE_OFFBOARD:
-            if tel.sim_ms - self._pre_offboard_ms >= 500:  # half a second of stream, like MAVSDK's start()
+            if self._mission_ms() - self._pre_offboard_ms >= 500:  # half a second of stream, like MAVSDK's start()
                 result = link.command(M.MAV_CMD_DO_SET_MODE, 1 | 128, 6, 0)
                 if result != M.MAV_RESULT_ACCEPTED:
                     raise CompanionError(f"OFFBOARD refused (result {result})")
@@ -186,6 +190,14 @@ class Companion:
             elif cfg.mission == "auto" and not tel.offboard and elapsed > 2.0:
                 self.exit_reason = f"vehicle left OFFBOARD (mode {tel.mode})"
                 self._enter(Phase.DONE)
+
+    def _mission_ms(self) -> int:
+        """The mission's clock: the newest frame's capture time (ms), else the telemetry's. The
+        mission step runs on each new frame, when the telemetry of that instant is in (run());
+        timing it by frames keeps a lockstep flight the same from run to run, where the time
+        of the last telemetry message parsed depends on when the loop happened to wake."""
+        frame = self.frames.latest()
+        return frame.t_us // 1000 if frame is not None else self.link.tel.sim_ms
 
     def _enter(self, phase: Phase) -> None:
         log.info("phase: %s", phase.value)
@@ -209,10 +221,19 @@ class Companion:
                 # (autopilot_bridge/frames.py); a link without a descriptor is polled every 5 ms
                 self.frames.wait(min(0.005, period), fds)
                 self.link.poll(timeout_s=0.0)
-                # the mission step first: its commands (take-off, OFFBOARD) wait for their ACK,
-                # and the frame taken after them is the newest (so the first policy decision in
-                # OFFBOARD is made on the frame of that instant, not on the one before it)
-                self._advance(time.monotonic())
+                # the mission step first, on each new frame (or, with none, every
+                # MISSION_IDLE_S for the health and timeout checks): a frame is published after
+                # the telemetry of its instant (the SITL sends it first in lockstep, and
+                # perception renders for milliseconds), so the step sees that instant's state,
+                # not whatever part of a telemetry burst had been parsed when the loop woke.
+                # Its commands (take-off, OFFBOARD) wait for their ACK, and the frame taken
+                # after them is the newest (so the first policy decision in OFFBOARD is made on
+                # the frame of that instant, not on the one before it).
+                frame = self.frames.latest()
+                if (frame is not None and frame.seq != self._last_frame_seq) or \
+                        time.monotonic() - self._last_advance >= MISSION_IDLE_S:
+                    self._advance(time.monotonic())
+                    self._last_advance = time.monotonic()
                 frame = self.frames.latest()
                 self._picked_s = time.perf_counter()
                 new_frame = frame is not None and frame.seq != self._last_frame_seq

@@ -139,11 +139,15 @@ class SitlServer:
         sim.step()
         if sim.commander.nav_state != self._hb_nav:
             self._mode_heartbeat()
-        # the state rate, plus every control-period boundary (the perception frame grid). Published
-        # before the MAVLink telemetry is built and sent: the state starts perception's render,
-        # the first stage of the frame-to-setpoint latency (tools/bench companion), while the
-        # telemetry is needed only when the frame reaches the companion, milliseconds later
-        if self.bus is not None and (sim.steps % self._state_every == 0 or sim.steps % self._control_steps == 0):
+        # the state rate, plus every control-period boundary (the perception frame grid).
+        # Free running, published before the MAVLink telemetry is built and sent: the state
+        # starts perception's render, the first stage of the frame-to-setpoint latency (tools/
+        # bench companion). In lockstep the boundary state goes out last, in
+        # _lockstep_boundary, after all of that instant's telemetry: then its frame cannot
+        # reach the companion before the telemetry of the same instant, and every decision
+        # sees the same state (session 9: a flight differed once in three runs without it).
+        boundary = sim.steps % self._control_steps == 0
+        if self.bus is not None and (sim.steps % self._state_every == 0 or boundary) and not (self.cfg.lockstep and boundary):
             self.bus.publish(sim.vehicle_state(self.bus.seq))
         t = sim.t_us
         built: dict[int, M.MAVLink_message] = {}  # a message due on both links is built once
@@ -160,15 +164,15 @@ class SitlServer:
             for link in self.links:
                 link.send(msg)
 
-    def _lockstep_boundary(self, resend: bool = False) -> None:
+    def _lockstep_boundary(self) -> None:
         sim = self.sim
         for link in self.links:
             link.send(telemetry.BUILDERS[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED](sim))
             link.send(telemetry.BUILDERS[M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION](sim))
-        # The boundary state went out with its step (_step publishes every control boundary); a
-        # resend repeats it: a perception process that joined late renders it, one that already
-        # did republishes its frame for the same instant.
-        if self.bus is not None and resend:
+        # The boundary state goes out after the boundary telemetry (see _step). A resend repeats
+        # it: a perception process that joined late renders it, one that already did
+        # republishes its frame for the same instant.
+        if self.bus is not None:
             self.bus.publish(sim.vehicle_state(self.bus.seq))
 
     # ------------------------------------------------------------------ main loop
@@ -189,7 +193,7 @@ class SitlServer:
                 if cfg.lockstep:
                     # UDP may lose the boundary telemetry, or nobody listened yet: repeat it
                     # with each heartbeat while waiting, so a late client can answer.
-                    self._lockstep_boundary(resend=True)
+                    self._lockstep_boundary()
                 self._hb_next = self._hb_next + 1.0 if now - self._hb_next < 1.0 else now + 1.0
             hb_next = self._hb_next
             if cfg.lockstep:

@@ -8,7 +8,9 @@
    policy runs on each (session 9; before, take-off's hold setpoints, answered without
    inference, were counted too: they are still printed, as "every frame").
    The flight ends by the course rules (collision, out of bounds, the goal; tools/stack.py
-   FlightWatch) or after ``--seconds``; only the frames until then count.
+   FlightWatch) or after ``--seconds``; only the frames until then count. Flights of the same
+   course repeat until ``--min-frames`` OFFBOARD frames are pooled (session 9: the student
+   often collides within 3 s, and a p99 over 89 frames is their largest but one).
 2. The companion's CPU per decision (it prints it) and its peak resident memory (VmHWM).
 3. Lockstep: the whole stack's real-time factor, ``rtf_full_stack`` = simulated seconds per wall
    second while the companion flies in OFFBOARD (wall clock from the arrival of the SITL's Zenoh
@@ -55,8 +57,11 @@ def _vm_hwm_mb(pid: int) -> float:
 
 def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, render_threads: int,
              max_subframes: int = 0) -> dict:
+    """One real-time flight in ``tmp``: its frames (latency_samples), the companion's CPU and
+    peak memory, and how the flight ended."""
     from policy.runtime import OnnxPolicyRuntime
 
+    tmp.mkdir(parents=True, exist_ok=True)
     lat_csv = tmp / "latency.csv"
     stack = Stack(tmp, instance=6)
     stack.start_sitl(scene, "--latency-log", str(lat_csv))
@@ -79,7 +84,7 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, r
     watch.close()
     stack.stop(grace_s=30.0)
     m = re.search(r"(\d+) decisions, ([\d.]+) ms CPU each", (tmp / "companion.log").read_text())
-    return {**latency_figures(pd.read_csv(lat_csv), t_end_us), "companion_rss_mb": rss,
+    return {"frames": latency_samples(pd.read_csv(lat_csv), t_end_us), "companion_rss_mb": rss,
             "decision_cpu_ms": float(m.group(2)) if m else float("nan"), "decisions": int(m.group(1)) if m else 0,
             "outcome": ended[0] if ended else f"still flying after {seconds:g} s"}
 
@@ -87,24 +92,47 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, r
 OFFBOARD_NAV_STATE = 14
 
 
-def latency_figures(lat: pd.DataFrame, t_end_us: int | None) -> dict:
-    """p50/p99 of frame capture -> first setpoint at the SITL, one sample per frame (the
-    companion re-sends the last command to keep >= 20 Hz when no new frame came, and those
-    repeats are not new decisions), frames until ``t_end_us`` (after a collision the course is
-    over). The headline is the frames flown in OFFBOARD, where the policy runs on each; the
-    frames of take-off and the pre-OFFBOARD stream get a hold setpoint without inference and
-    are reported apart (``_all``: every frame)."""
+def latency_samples(lat: pd.DataFrame, t_end_us: int | None) -> pd.DataFrame:
+    """One row per frame from the SITL's latency log: its first setpoint (the companion re-sends
+    the last command to keep >= 20 Hz when no new frame came, and those repeats are not new
+    decisions), for the frames until ``t_end_us`` (after a collision the course is over)."""
     lat = lat[lat.stamp_ms > 0]
     if t_end_us is not None:
         lat = lat[lat.stamp_ms <= t_end_us / 1000.0]
-    first = lat.sort_values("arrival_us", kind="stable").groupby("stamp_ms").first()
-    every = first.latency_ms.to_numpy()
-    fly = first[first.nav_state == OFFBOARD_NAV_STATE].latency_ms.to_numpy() if "nav_state" in first else every
+    return lat.sort_values("arrival_us", kind="stable").groupby("stamp_ms").first().reset_index()
+
+
+def latency_figures(frames: pd.DataFrame) -> dict:
+    """p50/p99 of frame capture -> first setpoint at the SITL over ``frames`` (latency_samples
+    of one or more flights). The headline is the frames flown in OFFBOARD, where the policy
+    runs on each; the frames of take-off and the pre-OFFBOARD stream get a hold setpoint
+    without inference and are reported apart (``_all``: every frame)."""
+    every = frames.latency_ms.to_numpy()
+    fly = frames[frames.nav_state == OFFBOARD_NAV_STATE].latency_ms.to_numpy() if "nav_state" in frames else every
     if len(fly) == 0:
         raise RuntimeError("no frame was answered in OFFBOARD: the companion never flew the policy")
     return {"latency_p50_ms": float(np.percentile(fly, 50)), "latency_p99_ms": float(np.percentile(fly, 99)),
             "n_setpoints": int(len(fly)), "latency_all_p50_ms": float(np.percentile(every, 50)),
             "latency_all_p99_ms": float(np.percentile(every, 99)), "n_setpoints_all": int(len(every))}
+
+
+def realtime_flights(model: Path, scene: str, speed: float, seconds: float, tmp: Path, render_threads: int,
+                     max_subframes: int, min_frames: int, max_flights: int) -> dict:
+    """Real-time flights of the same course until ``min_frames`` OFFBOARD frames are pooled (a
+    p99 over fewer than ~300 frames is little more than the largest one; the student often
+    collides within a few seconds) or ``max_flights`` have flown."""
+    flights = []
+    while len(flights) < max_flights:
+        flights.append(realtime(model, scene, speed, seconds, tmp / f"realtime_{len(flights)}", render_threads,
+                                max_subframes))
+        if sum(int((f["frames"].nav_state == OFFBOARD_NAV_STATE).sum()) for f in flights) >= min_frames:
+            break
+    decisions = sum(f["decisions"] for f in flights)
+    return {**latency_figures(pd.concat([f["frames"] for f in flights], ignore_index=True)),
+            "companion_rss_mb": max(f["companion_rss_mb"] for f in flights),
+            "decision_cpu_ms": sum(f["decision_cpu_ms"] * f["decisions"] for f in flights) / max(decisions, 1),
+            "decisions": decisions, "flights": len(flights),
+            "outcome": ", ".join(f["outcome"] for f in flights)}
 
 
 def lockstep(model: Path, scene: str, speed: float, tmp: Path, render_threads: int, run: int = 0) -> dict[str, float]:
@@ -144,7 +172,10 @@ def main() -> int:
     ap.add_argument("--model", type=Path, default=ROOT / "models" / "student_fusion.onnx")
     ap.add_argument("--scene", default="static:2000001")
     ap.add_argument("--speed-mps", type=float, default=5.0)
-    ap.add_argument("--seconds", type=float, default=25.0, help="real-time run length")
+    ap.add_argument("--seconds", type=float, default=25.0, help="real-time flight length at most")
+    ap.add_argument("--min-frames", type=int, default=600,
+                    help="real-time flights until this many OFFBOARD frames are pooled for the latency figures")
+    ap.add_argument("--max-flights", type=int, default=8, help="real-time flights at most")
     ap.add_argument("--max-subframes", type=int, default=0,
                     help="perception's sub-frame cap per window in the real-time run (0: its free-running default)")
     ap.add_argument("--lockstep-runs", type=int, default=3, help="lockstep flights; the median real-time factor is reported")
@@ -156,7 +187,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d) if a.keep is None else a.keep
         tmp.mkdir(parents=True, exist_ok=True)
-        rt = realtime(a.model, a.scene, a.speed_mps, a.seconds, tmp, a.render_threads, a.max_subframes)
+        rt = realtime_flights(a.model, a.scene, a.speed_mps, a.seconds, tmp, a.render_threads, a.max_subframes,
+                              a.min_frames, a.max_flights)
         # the same deterministic flight a few times: its OFFBOARD part is short, so take the median
         runs = sorted((lockstep(a.model, a.scene, a.speed_mps, tmp, a.render_threads, i) for i in range(a.lockstep_runs)),
                       key=lambda x: x["rtf_offboard"])
@@ -165,7 +197,7 @@ def main() -> int:
         spread = lockstep_spread_m([x["record"] for x in runs])
         outcomes = sorted({x["outcome"] for x in runs})
     print(f"{'measure':48s} {'value':>12s}   target")
-    print(f"real-time flight: {a.scene} at {a.speed_mps:g} m/s, outcome {rt['outcome']}; "
+    print(f"real-time flights: {rt['flights']} of {a.scene} at {a.speed_mps:g} m/s, outcomes {rt['outcome']}; "
           f"{rt['n_setpoints']} frames flown in OFFBOARD until then ({rt['n_setpoints_all']} in all)")
     print(f"{'frame capture -> setpoint at SITL, p50':48s} {rt['latency_p50_ms']:10.2f} ms   (OFFBOARD: the policy ran)")
     print(f"{'frame capture -> setpoint at SITL, p99':48s} {rt['latency_p99_ms']:10.2f} ms   <= 10 ms")
@@ -183,7 +215,8 @@ def main() -> int:
                       "rtf_end_to_end": round(rtf["rtf_end_to_end"], 3),
                       "decision_cpu_ms": round(rt["decision_cpu_ms"], 3), "lockstep_spread_m": spread,
                       "latency_all_p50_ms": round(rt["latency_all_p50_ms"], 3),
-                      "latency_all_p99_ms": round(rt["latency_all_p99_ms"], 3), "frames_offboard": rt["n_setpoints"]}))
+                      "latency_all_p99_ms": round(rt["latency_all_p99_ms"], 3), "frames_offboard": rt["n_setpoints"],
+                      "realtime_flights": rt["flights"]}))
     return 0
 
 
