@@ -1,8 +1,10 @@
 """The companion computer's loop: perception frames in, ONNX policy, offboard velocity setpoints out.
 
 One thread, one loop (decision: pymavlink is synchronous and the loop is tiny; the Zenoh
-subscriber's callback only swaps in the newest frame). Every iteration polls telemetry, advances
-the mission state machine and, when a new frame arrived or ``1/setpoint_rate_hz`` passed, sends
+subscriber's callback only swaps in the newest frame). The loop sleeps in one ``select`` on the
+frame pipe and the MAVLink socket; every iteration polls telemetry, advances the mission state
+machine once per new frame (every ``MISSION_IDLE_S`` without frames) and, when a new frame
+arrived or ``1/setpoint_rate_hz`` passed, sends
 one SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED, velocity xy + altitude hold, yaw 0 = course
 heading) stamped with the frame's simulated time, which is also the lockstep answer. The policy
 runs once per frame: a keep-alive resend (no new frame within the period) repeats its command.
