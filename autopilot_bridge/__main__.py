@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from autopilot_bridge.config import CompanionConfig
+from sitl.bus import latency_summary
 
 __all__ = ["main", "cli"]
 
@@ -31,10 +32,9 @@ def main(cfg: CompanionConfig) -> int:
         for what, xs in (("frame arrival -> setpoint sent", comp.frame_to_setpoint_s),
                          ("  of which arrival -> taken by the loop", comp.frame_to_loop_s),
                          ("  of which the policy (wall)", comp.policy_wall_s)):
-            d = sorted(x for x in xs if x == x)
-            if d:
-                print(f"companion: {what}: p50 {1e3 * d[len(d) // 2]:.2f} ms, "
-                      f"p99 {1e3 * d[min(len(d) - 1, int(0.99 * len(d)))]:.2f} ms over {len(d)} frames", flush=True)
+            line = latency_summary(what, xs)
+            if line:
+                print(f"companion: {line}", flush=True)
         return rc
     finally:
         comp.close()

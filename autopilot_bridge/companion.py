@@ -193,6 +193,10 @@ class Companion:
                 self.exit_reason = f"vehicle left OFFBOARD (mode {tel.mode})"
                 self._enter(Phase.DONE)
 
+    def _is_new(self, frame) -> bool:
+        """A frame the loop has not answered yet."""
+        return frame is not None and frame.seq != self._last_frame_seq
+
     def _mission_ms(self) -> int:
         """The mission's clock: the newest frame's capture time (ms), else the telemetry's. The
         mission step runs on each new frame, when the telemetry of that instant is in (run());
@@ -212,7 +216,7 @@ class Companion:
         """Fly until the goal (auto) or until stopped; 0 on success, 3 on a mission failure."""
         period = 1.0 / self.cfg.setpoint_rate_hz
         t_start = time.monotonic()
-        fd = self.link.fileno() if hasattr(self.link, "fileno") else None
+        fd = self.link.fileno()
         fds = () if fd is None else (fd,)
         try:
             while not self._stop and self.phase != Phase.DONE:
@@ -231,14 +235,12 @@ class Companion:
                 # Its commands (take-off, OFFBOARD) wait for their ACK, and the frame taken
                 # after them is the newest (so the first policy decision in OFFBOARD is made on
                 # the frame of that instant, not on the one before it).
-                frame = self.frames.latest()
-                if (frame is not None and frame.seq != self._last_frame_seq) or \
-                        time.monotonic() - self._last_advance >= MISSION_IDLE_S:
+                if self._is_new(self.frames.latest()) or time.monotonic() - self._last_advance >= MISSION_IDLE_S:
                     self._advance(time.monotonic())
                     self._last_advance = time.monotonic()
                 frame = self.frames.latest()
                 self._picked_s = time.perf_counter()
-                new_frame = frame is not None and frame.seq != self._last_frame_seq
+                new_frame = self._is_new(frame)
                 now = time.monotonic()
                 if new_frame or now - self._last_send >= period:
                     if frame is not None:

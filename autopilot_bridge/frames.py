@@ -48,8 +48,9 @@ def to_network(msg: PerceptionFrame, arrival_s: float = float("nan")) -> Frame:
 class LatestFrame:
     def __init__(self, vehicle: str, connect: tuple[str, ...] = (), listen: tuple[str, ...] = ()) -> None:
         self._lock = threading.Lock()
-        self._arrived = threading.Event()  # set by each accepted frame, cleared by wait()
-        self._wake_r, self._wake_w = os.pipe()  # one byte per accepted frame (wait's select)
+        # one byte per accepted frame, drained by wait(): the "new frame" signal, and what the
+        # loop's select sleeps on
+        self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
         self._frame: Frame | None = None
@@ -69,30 +70,25 @@ class LatestFrame:
         with self._lock:
             if self._frame is None or frame.t_us >= self._frame.t_us:
                 self._frame = frame
-                self._arrived.set()
                 try:
                     os.write(self._wake_w, b"\0")
-                except (BlockingIOError, OSError):  # the pipe is full (nobody waits) or closed
+                except (BlockingIOError, OSError):  # full (bytes are waiting anyway) or closed
                     pass
             self.received += 1
 
     def wait(self, timeout_s: float, also_fds: tuple[int, ...] = ()) -> bool:
         """Block until a new frame arrives, one of ``also_fds`` is readable, or ``timeout_s``
         passes; True if a new frame arrived since the last call."""
-        if also_fds and not self._arrived.is_set():
-            try:
-                select.select([self._wake_r, *also_fds], [], [], timeout_s)
-            except InterruptedError:
-                pass
-        elif not also_fds:
-            self._arrived.wait(timeout_s)
+        try:
+            select.select([self._wake_r, *also_fds], [], [], timeout_s)
+        except InterruptedError:
+            pass
+        got = False
         try:
             while os.read(self._wake_r, 4096):
-                pass
+                got = True
         except BlockingIOError:
             pass
-        got = self._arrived.is_set()
-        self._arrived.clear()
         return got
 
     def latest(self) -> Frame | None:

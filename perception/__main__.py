@@ -56,7 +56,7 @@ from perception.camera import DEFAULT_CAMERA, CameraConfig
 from perception.msgs import PerceptionFrame, frame_key
 from perception.sensor_head import SensorHead, SensorHeadConfig
 from perception.subframes import SubframeConfig
-from sitl.bus import zenoh_config
+from sitl.bus import latency_summary, zenoh_config
 from sitl.msgs import StateDecodeError, VehicleState, scene_key, state_key
 from sitl.world import Scene, SceneFileError, scene_from_json
 
@@ -286,10 +286,9 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
             to_loop.append(taken - t_in)
     for what, xs in (("state arrival -> frame published", delays), ("  of which arrival -> taken by the loop", to_loop),
                      ("  of which the window (render, events, BEM)", windows)):
-        if xs:
-            d = sorted(xs)
-            log.info("%s: p50 %.2f ms, p99 %.2f ms over %d frames", what,
-                     1e3 * d[len(d) // 2], 1e3 * d[min(len(d) - 1, int(0.99 * len(d)))], len(d))
+        line = latency_summary(what, xs)
+        if line:
+            log.info("%s", line)
     return seq
 
 

@@ -27,11 +27,11 @@ from typing import Any, Callable, Iterable, Mapping
 
 from tqdm import tqdm
 
-__all__ = ["FlightSpec", "option_value", "parse_option", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells", "cell_results",
+__all__ = ["FlightSpec", "parse_option", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells", "cell_results",
            "policy_label"]
 
 
-def option_value(text: str) -> Any:
+def _option_value(text: str) -> Any:
     """A KEY=VALUE option's value as tools/evaluate and tools/collect read it: a JSON number,
     true/false, or else the text itself."""
     try:
@@ -41,11 +41,11 @@ def option_value(text: str) -> Any:
 
 
 def parse_option(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE`` -> (key, :func:`option_value` of the value); ValueError when it is not one."""
+    """``KEY=VALUE`` -> (key, :func:`_option_value` of the value); ValueError when it is not one."""
     key, eq, value = text.partition("=")
     if not (key and eq and value):
         raise ValueError(f"{text!r} is not KEY=VALUE")
-    return key, option_value(value)
+    return key, _option_value(value)
 
 
 def policy_label(policy: str, policy_kw: Mapping[str, Any]) -> str:

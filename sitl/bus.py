@@ -13,12 +13,23 @@ import zenoh
 
 from sitl.msgs import VehicleState, scene_key, state_key
 
-__all__ = ["zenoh_config", "StateBus"]
+__all__ = ["zenoh_config", "StateBus", "latency_summary"]
 
 log = logging.getLogger("sitl.bus")
 
 
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"  # a peer's listener when none is given: loopback, any free port
+
+
+def latency_summary(what: str, spans_s) -> str | None:
+    """``"what: p50 X ms, p99 Y ms over N frames"`` of wall-clock spans in seconds along the
+    bus path (NaN ignored, nearest-rank percentiles), as perception and the companion print
+    their share of the frame-to-setpoint latency at exit; None when there is none."""
+    d = sorted(x for x in spans_s if x == x)
+    if not d:
+        return None
+    return (f"{what}: p50 {1e3 * d[len(d) // 2]:.2f} ms, p99 {1e3 * d[min(len(d) - 1, int(0.99 * len(d)))]:.2f} ms "
+            f"over {len(d)} frames")
 
 
 def zenoh_config(connect: tuple[str, ...] = (), listen: tuple[str, ...] = ()) -> zenoh.Config:

@@ -147,7 +147,8 @@ class SitlServer:
         # reach the companion before the telemetry of the same instant, and every decision
         # sees the same state (session 9: a flight differed once in three runs without it).
         boundary = sim.steps % self._control_steps == 0
-        if self.bus is not None and (sim.steps % self._state_every == 0 or boundary) and not (self.cfg.lockstep and boundary):
+        due = boundary or sim.steps % self._state_every == 0
+        if self.bus is not None and due and not (self.cfg.lockstep and boundary):
             self.bus.publish(sim.vehicle_state(self.bus.seq))
         t = sim.t_us
         built: dict[int, M.MAVLink_message] = {}  # a message due on both links is built once

@@ -40,6 +40,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from stack import FlightWatch, Stack  # noqa: E402
 
+from sitl.commander import NavState  # noqa: E402
 from sitl.world import scene_from_spec  # noqa: E402
 
 ROOT = _bootstrap.ROOT
@@ -89,9 +90,6 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, r
             "outcome": ended[0] if ended else f"still flying after {seconds:g} s"}
 
 
-OFFBOARD_NAV_STATE = 14
-
-
 def latency_samples(lat: pd.DataFrame, t_end_us: int | None) -> pd.DataFrame:
     """One row per frame from the SITL's latency log: its first setpoint (the companion re-sends
     the last command to keep >= 20 Hz when no new frame came, and those repeats are not new
@@ -108,7 +106,7 @@ def latency_figures(frames: pd.DataFrame) -> dict:
     runs on each; the frames of take-off and the pre-OFFBOARD stream get a hold setpoint
     without inference and are reported apart (``_all``: every frame)."""
     every = frames.latency_ms.to_numpy()
-    fly = frames[frames.nav_state == OFFBOARD_NAV_STATE].latency_ms.to_numpy() if "nav_state" in frames else every
+    fly = frames[frames.nav_state == NavState.OFFBOARD].latency_ms.to_numpy()
     if len(fly) == 0:
         raise RuntimeError("no frame was answered in OFFBOARD: the companion never flew the policy")
     return {"latency_p50_ms": float(np.percentile(fly, 50)), "latency_p99_ms": float(np.percentile(fly, 99)),
@@ -125,7 +123,7 @@ def realtime_flights(model: Path, scene: str, speed: float, seconds: float, tmp:
     while len(flights) < max_flights:
         flights.append(realtime(model, scene, speed, seconds, tmp / f"realtime_{len(flights)}", render_threads,
                                 max_subframes))
-        if sum(int((f["frames"].nav_state == OFFBOARD_NAV_STATE).sum()) for f in flights) >= min_frames:
+        if sum(int((f["frames"].nav_state == NavState.OFFBOARD).sum()) for f in flights) >= min_frames:
             break
     decisions = sum(f["decisions"] for f in flights)
     return {**latency_figures(pd.concat([f["frames"] for f in flights], ignore_index=True)),
@@ -147,7 +145,7 @@ def lockstep(model: Path, scene: str, speed: float, tmp: Path, render_threads: i
         raise RuntimeError(r.stdout + r.stderr)
     rec = pd.read_parquet(out / "record.parquet")
     sim_s = float(rec.t_s.iloc[-1] - rec.t_s.iloc[0])
-    nav = rec[rec.nav_state == 14]  # OFFBOARD: perception, policy and SITL all in the loop
+    nav = rec[rec.nav_state == NavState.OFFBOARD]  # perception, policy and SITL all in the loop
     nav_sim_s = float(nav.t_s.iloc[-1] - nav.t_s.iloc[0]) if len(nav) > 1 else 0.0
     nav_rtf = nav_sim_s / float(nav.wall_s.iloc[-1] - nav.wall_s.iloc[0]) if len(nav) > 1 else float("nan")
     return {"rtf_offboard": nav_rtf, "rtf_end_to_end": sim_s / wall, "offboard_sim_s": nav_sim_s, "wall_s": wall,

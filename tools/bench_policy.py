@@ -153,11 +153,12 @@ def closed_loop(model: Path, flights: int, speeds: list[float], workers: int, ou
 def main(a: argparse.Namespace) -> int:
     model = Path(a.model)
     rows = []
+    paced = min(a.decisions, 300)  # decisions paced at 30 Hz: 10 s
     with tempfile.TemporaryDirectory(prefix="bench_policy_") as tmp:
         tmp = Path(tmp)
         p50, p99, size = onnx_latency(model, a.decisions)
         rows.append((f"{model.name} (shipped, {size} px, fp32)", p50, p99))
-        p50_paced, p99_paced, _ = onnx_latency(model, min(a.decisions, 300), pace_hz=30.0)
+        p50_paced, p99_paced, _ = onnx_latency(model, paced, pace_hz=30.0)
         rows.append(("  the same, paced at 30 Hz (idle between decisions)", p50_paced, p99_paced))
         big = export_random(224, tmp)
         p50_224 = p99_224 = None
@@ -170,7 +171,7 @@ def main(a: argparse.Namespace) -> int:
             p50_q, p99_q, _ = onnx_latency(q, a.decisions)
             rows.append((f"{model.name} int8 (dynamic; reference only)", p50_q, p99_q))
     print(f"ONNX latency per decision, onnxruntime, 1 thread, batch 1, {a.decisions} decisions back to back "
-          f"({min(a.decisions, 300)} when paced):")
+          f"({paced} when paced):")
     for name, p50_, p99_ in rows:
         print(f"  {name:50} p50 {p50_:7.2f} ms   p99 {p99_:7.2f} ms")
     print("  reference (issue 5): vitfly ViT+LSTM ~25 ms, evfly ~73 ms on a 12-core CPU; target p50 <= 4 ms")

@@ -42,3 +42,11 @@ def test_that_a_given_listener_is_kept():
     with zenoh.open(zenoh_config(listen=("tcp/127.0.0.1:17493",))):
         new = [x for x in _own_listeners() if x not in before]
     assert new == [("0100007F", 17493)]
+
+
+def test_that_the_latency_summary_gives_nearest_rank_percentiles_and_ignores_nan():
+    from sitl.bus import latency_summary
+
+    spans = [k / 1000.0 for k in range(1, 101)] + [float("nan")]  # 1 .. 100 ms
+    assert latency_summary("x", spans) == "x: p50 51.00 ms, p99 100.00 ms over 100 frames"
+    assert latency_summary("x", [float("nan")]) is None
