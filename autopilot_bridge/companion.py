@@ -61,6 +61,7 @@ class Companion:
     def __init__(self, cfg: CompanionConfig, link: AutopilotLink | None = None, frames: LatestFrame | None = None) -> None:
         self.cfg = cfg
         self.runtime = OnnxPolicyRuntime(cfg.model)
+        self.history = self.runtime.new_history()  # the model's frame history (policy.history), reset in FLY
         self.link = link or AutopilotLink(cfg.mavlink_url, cfg.sysid, cfg.compid)
         self.frames = frames or LatestFrame(cfg.vehicle, cfg.zenoh_connect, cfg.zenoh_listen)
         self.phase = Phase.WAIT_HEALTH
@@ -101,7 +102,8 @@ class Companion:
                                                         self.cfg.course_alt_m, tel.pos_ned_m[1]))
         t0, w0 = time.process_time(), time.perf_counter()
         try:
-            vx, vy = self.runtime.velocity_command(frame.depth, frame.bem, feats, self.cfg.speed_m_s)
+            depth, bem = self.history.stack(frame.t_us, frame.depth, frame.bem)
+            vx, vy = self.runtime.velocity_command(depth, bem, feats, self.cfg.speed_m_s)
         except Exception as e:  # any runtime failure: hold, say why
             self._hold(f"policy error: {e}")
             return None
@@ -209,6 +211,7 @@ class Companion:
         log.info("phase: %s", phase.value)
         if phase == Phase.FLY:
             self._fly_since = time.perf_counter()
+            self.history.reset()  # as in training: a flight's frames start at its first decision
         self.phase = phase
         self._phase_t = time.monotonic()
 

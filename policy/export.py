@@ -39,14 +39,18 @@ def load_student(checkpoint: str | Path) -> StudentNet:
     return model.eval()
 
 
-def _preprocessing(size: int, state_dim: int) -> dict:
+def _preprocessing(size: int, state_dim: int, history_frames: int = 1, history_step_s: float = 0.0) -> dict:
     cam = DEFAULT_CAMERA
+    channels = ("single channel repeated to 3, channel-first float32" if history_frames == 1 else
+                f"channel c = the frame c x {history_step_s:g} s ago (policy.history), channel-first float32")
     return {
         "function": "perception.bem.network_input",
         "size_px": size,
         "depth": f"metres clipped to [{cam.depth_min_m}, {cam.depth_max_m}], INTER_AREA resize, (d - min)/(max - min)",
         "bem": "1 where (#positive - #negative) != 0 over the control window, INTER_NEAREST resize",
-        "channels": "single channel repeated to 3, channel-first float32",
+        "channels": channels,
+        "history_frames": history_frames,
+        "history_step_s": history_step_s,
         "state": f"policy.features.state_features, the first {state_dim} floats",
         "output": "unit xy velocity in local NED; multiply by v_set",
     }
@@ -78,7 +82,8 @@ def export_onnx(model: StudentNet, path: str | Path, metadata: dict | None = Non
         "fusionfly.image_size_px": str(s),
         "fusionfly.state_dim": str(model.cfg.state_dim),
         "fusionfly.model_config": json.dumps(model.cfg.to_dict()),
-        "fusionfly.preprocessing": json.dumps(_preprocessing(s, model.cfg.state_dim)),
+        "fusionfly.preprocessing": json.dumps(_preprocessing(s, model.cfg.state_dim, model.cfg.history_frames,
+                                                              model.cfg.history_step_s)),
         **{f"fusionfly.{k}": (v if isinstance(v, str) else json.dumps(v)) for k, v in (metadata or {}).items()},
     }
     for k, v in meta.items():

@@ -88,8 +88,15 @@ class StudentConfig:
     # the MobileNet's 927 k: not the paper's network, a fast stand-in for studies on a CPU (session 8:
     # models/README.md, "Why the student stays far from the expert"). No ImageNet weights.
     backbone: str = "mobilenet_v3_small"
+    # frame history (not in the paper; policy.history): 1 = one frame repeated to the three
+    # input channels (the paper); 3 = the frames now, history_step_s and 2·history_step_s ago
+    history_frames: int = 1
+    history_step_s: float = 0.0
 
     def __post_init__(self) -> None:
+        from policy.history import FrameHistory
+
+        FrameHistory(self.history_frames, self.history_step_s)  # validates the pair
         if self.backbone not in BACKBONES:
             raise ValueError(f"unknown backbone {self.backbone!r}; choose one of {', '.join(BACKBONES)}")
         if self.head not in HEADS:

@@ -3,7 +3,8 @@
 The model file carries its contract in ONNX metadata (written by ``policy.export``):
 ``fusionfly.variant``, ``fusionfly.image_size_px``, ``fusionfly.state_dim``,
 ``fusionfly.preprocessing`` (JSON: depth clip range and normalisation, BEM encoding, channel
-repeat), and the inputs ``depth`` (B,3,S,S) float32, ``bem`` (B,3,S,S) float32, ``state`` (B, state_dim)
+repeat, and the frame history: ``history_frames``, ``history_step_s``, absent in models
+from before session 10, which have none), and the inputs ``depth`` (B,3,S,S) float32, ``bem`` (B,3,S,S) float32, ``state`` (B, state_dim)
 float32, output ``velocity_xy`` (B,2), a unit vector scaled by v_set here.
 This module imports numpy and onnxruntime only: the companion computer loads it.
 """
@@ -14,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
+
+from policy.history import FrameHistory
 
 __all__ = ["OnnxPolicyRuntime", "ModelFileError", "InputError"]
 
@@ -48,6 +51,12 @@ class OnnxPolicyRuntime:
             self.preprocessing = json.loads(meta["fusionfly.preprocessing"])
         except (KeyError, ValueError) as e:
             raise ModelFileError(f"{path}: not a fusionfly student model (metadata {e} missing)") from None
+        try:
+            self.history_frames = int(self.preprocessing.get("history_frames", 1))
+            self.history_step_s = float(self.preprocessing.get("history_step_s", 0.0))
+            FrameHistory(self.history_frames, self.history_step_s)
+        except (TypeError, ValueError) as e:
+            raise ModelFileError(f"{path}: bad frame history in its metadata ({e})") from None
         if expected_variant is not None and expected_variant != self.variant:
             raise ModelFileError(f"{path}: model is variant {self.variant!r}, expected {expected_variant!r}")
         # The exporter drops an input the variant never reads (depth_only has no "bem"); the
@@ -56,6 +65,12 @@ class OnnxPolicyRuntime:
         if not set(self._inputs) <= set(INPUTS) or "state" not in self._inputs:
             raise ModelFileError(f"{path}: inputs {self._inputs}, expected a subset of {list(INPUTS)} with 'state'")
         self.path = path
+
+    def new_history(self) -> FrameHistory:
+        """An empty frame history for this model (policy.history): feed every frame of a flight
+        through its ``stack`` and give the result to :meth:`predict`. A model without a history
+        gets the frame back unchanged."""
+        return FrameHistory(self.history_frames, self.history_step_s)
 
     def _check(self, name: str, x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
         if not isinstance(x, np.ndarray):

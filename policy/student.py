@@ -1,7 +1,8 @@
 """A learned policy in the runner: the exported ONNX student through ``policy.runtime``.
 
 Inputs: the frame's network depth (float16-rounded, as on the bus and in the dataset) and BEM,
-and ``policy.features.state_features``. Output: the unit xy velocity × v_set, altitude held
+and ``policy.features.state_features``; a model with a frame history gets its earlier frames
+from ``policy.history`` (reset at each flight's start). Output: the unit xy velocity × v_set, altitude held
 at the course altitude (the paper's student flies xy only).
 """
 from __future__ import annotations
@@ -24,9 +25,11 @@ class StudentPolicy:
     def __init__(self, runtime: OnnxPolicyRuntime) -> None:
         self.runtime = runtime
         self.v_set_m_s = 1.0
+        self.history = runtime.new_history()
 
     def reset(self, scene, v_set_m_s: float) -> None:  # the student never sees the scene
         self.v_set_m_s = v_set_m_s
+        self.history.reset()  # a flight's history starts at its first decision, as in the dataset
 
     def act(self, obs: Observation) -> Command:
         f = obs.frame
@@ -35,6 +38,7 @@ class StudentPolicy:
         st = obs.state
         feats = self.runtime.model_state(state_features(st.vel_ned_m_s, st.q_frd_to_ned, obs.v_set_m_s, -st.pos_ned_m[2],
                                                         obs.hold_alt_m, st.pos_ned_m[1]))
-        vx, vy = self.runtime.velocity_command(quantize_like_the_bus(f.net_depth), np.ascontiguousarray(f.net_bem, dtype=np.float32),
-                                               feats, obs.v_set_m_s)
+        depth, bem = self.history.stack(f.t_us, quantize_like_the_bus(f.net_depth),
+                                        np.ascontiguousarray(f.net_bem, dtype=np.float32))
+        vx, vy = self.runtime.velocity_command(depth, bem, feats, obs.v_set_m_s)
         return Command((vx, vy, math.nan), hold_alt_m=obs.hold_alt_m)

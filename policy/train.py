@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from policy.dataset import load_manifest, load_shards
 from policy.features import MIRROR_SIGNS, STATE_DIM
+from policy.history import lag_indices
 from policy.loss import binned_imitation_loss, imitation_loss
 from policy.model import StudentConfig, StudentNet, load_backbone_weights
 
@@ -96,19 +97,29 @@ def split_by_scene(shards: list[dict], val_fraction: float, seed: int) -> tuple[
 class InMemorySamples:
     """Concatenated in-memory view of shards (N small enough for RAM at the training size)."""
 
-    def __init__(self, shards: dict[str, dict[str, np.ndarray]], state_dim: int = STATE_DIM) -> None:
-        """``state_dim``: keep the first n state features (the model's; features are only appended)."""
+    def __init__(self, shards: dict[str, dict[str, np.ndarray]], state_dim: int = STATE_DIM,
+                 history_frames: int = 1, history_step_s: float = 0.0) -> None:
+        """``state_dim``: keep the first n state features (the model's; features are only appended).
+        ``history_frames`` / ``history_step_s``: the model's frame history (policy.history);
+        each shard is one flight, so a sample's earlier frames come from its own shard."""
         cat = lambda k: np.concatenate([s[k] for s in shards.values()]) if shards else np.zeros((0, 1))  # noqa: E731
         self.depth, self.bem = cat("depth"), cat("bem")
         self.state = np.ascontiguousarray(cat("state")[:, :state_dim])
         self.label, self.obstacles, self.meta = cat("label"), cat("obstacles"), cat("meta")
+        self.history_frames = history_frames
+        rows, start = [], 0
+        for s in shards.values():
+            rows.append(start + lag_indices(s["meta"][:, 0], history_frames, history_step_s))
+            start += len(s["label"])
+        self.frame_rows = np.concatenate(rows) if rows else np.zeros((0, history_frames), np.int64)  # (N, frames)
 
     def __len__(self) -> int:
         return len(self.label)
 
     def batch(self, idx: np.ndarray, flip: np.ndarray | None, device: torch.device):
-        d = torch.from_numpy(self.depth[idx].astype(np.float32))
-        b = torch.from_numpy(self.bem[idx].astype(np.float32))
+        rows = self.frame_rows[idx]  # (B, frames): the sample itself, then its earlier frames
+        d = torch.from_numpy(self.depth[rows.reshape(-1)].astype(np.float32).reshape(*rows.shape, *self.depth.shape[1:]))
+        b = torch.from_numpy(self.bem[rows.reshape(-1)].astype(np.float32).reshape(*rows.shape, *self.bem.shape[1:]))
         st = torch.from_numpy(self.state[idx].copy())
         lab = torch.from_numpy(self.label[idx].copy())
         obs = torch.from_numpy(self.obstacles[idx].copy())
@@ -119,8 +130,10 @@ class InMemorySamples:
             st[f] *= torch.from_numpy(MIRROR_SIGNS[:st.shape[1]])  # the mirror-image flight's features
             lab[f, 1] *= -1
             obs[f, :, 1] *= -1
-        d3 = d.unsqueeze(1).expand(-1, 3, -1, -1)
-        b3 = b.unsqueeze(1).expand(-1, 3, -1, -1)
+        if self.history_frames == 1:  # (B, 1, S, S): one frame repeated to the 3 channels
+            d3, b3 = d.expand(-1, 3, -1, -1), b.expand(-1, 3, -1, -1)
+        else:
+            d3, b3 = d, b
         return [t.to(device) for t in (d3, b3, st, lab, obs, vset)]
 
 
@@ -222,8 +235,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     manifest = load_manifest(cfg.dataset_dir, image_size_px=cfg.model.image_size_px)
     train_names, val_names = split_by_scene(manifest.shards, cfg.val_fraction, cfg.seed)
     shards = load_shards(manifest)
-    tr = InMemorySamples({n: shards[n] for n in train_names if n in shards}, cfg.model.state_dim)
-    va = InMemorySamples({n: shards[n] for n in val_names if n in shards}, cfg.model.state_dim)
+    hist = (cfg.model.history_frames, cfg.model.history_step_s)
+    tr = InMemorySamples({n: shards[n] for n in train_names if n in shards}, cfg.model.state_dim, *hist)
+    va = InMemorySamples({n: shards[n] for n in val_names if n in shards}, cfg.model.state_dim, *hist)
     if len(tr) == 0:
         raise ValueError(f"{cfg.dataset_dir}: no usable training samples")
     out = Path(cfg.out_dir)

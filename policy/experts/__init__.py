@@ -77,6 +77,9 @@ def make_policy(name: str, **kw: Any) -> Policy:
         raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
     kw = dict(kw)
     view = kw.pop("view", None)
+    memory_s = kw.pop("view_memory_s", None)
+    if memory_s is not None and view is None:
+        raise ValueError("view_memory_s needs a view (view=camera)")
     if name in ("sps", "grid"):
         kw.pop("seed", None)  # deterministic experts: the flight seed does not change them
     policy = POLICIES[name](**kw)
@@ -84,4 +87,4 @@ def make_policy(name: str, **kw: Any) -> Policy:
         return policy
     from policy.experts.visible import ViewLimited
 
-    return ViewLimited(policy, view)
+    return ViewLimited(policy, view, memory_s=float(memory_s or 0.0))

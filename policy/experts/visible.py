@@ -18,7 +18,10 @@ Decisions (not in the paper, which has no such expert):
   the path as the full expert predicts it (its motion is known once it is seen).
 - The course's walls, ground and ceiling stay known: they are the arena's map, and the student
   gets its lateral position across the course as a state feature (policy.features).
-- No memory: an obstacle that has left the view is forgotten (a student with one frame has none).
+- No memory by default: an obstacle that has left the view is forgotten (a student with one
+  frame has none). ``view_memory_s`` = T keeps every obstacle seen in the last T seconds of
+  simulated time (where it is now, for a moving one): the expert that a student with T seconds
+  of memory could at best imitate.
 """
 from __future__ import annotations
 
@@ -66,24 +69,34 @@ def visible_masks(model: ObstacleModel, pos_ned_m, q_frd_to_ned, t_s: float,
 class ViewLimited:
     """Wraps a candidate expert (SPS, grid) so that each decision knows only what the camera sees."""
 
-    def __init__(self, inner: CandidateExpert, view: str = "camera", camera: CameraConfig = DEFAULT_CAMERA) -> None:
+    def __init__(self, inner: CandidateExpert, view: str = "camera", camera: CameraConfig = DEFAULT_CAMERA,
+                 memory_s: float = 0.0) -> None:
         if view not in VIEWS:
             raise ValueError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")
         if not isinstance(inner, CandidateExpert):
             raise ValueError(f"view={view!r} needs a candidate expert (sps, grid), got {type(inner).__name__}")
-        self.inner, self.camera = inner, camera
+        if not memory_s >= 0.0:
+            raise ValueError(f"view_memory_s must be >= 0, got {memory_s}")
+        self.inner, self.camera, self.memory_s = inner, camera, memory_s
         self.name = f"{inner.name}_view"
         self._full: ObstacleModel | None = None
+        self._seen_s: tuple[np.ndarray, ...] = ()  # per obstacle group: the last time seen (-inf: never)
 
     def reset(self, scene: Any, v_set_m_s: float) -> None:
         self.inner.reset(scene, v_set_m_s)
-        self._full = self.inner.model
+        self._full = m = self.inner.model
+        self._seen_s = tuple(np.full(n, -np.inf) for n in (len(m.sr), len(m.cr), len(m.dr)))
 
     def act(self, obs: Observation) -> Command:
         if self._full is None:
             raise RuntimeError("reset() the policy with a scene before act()")
         st = obs.state
-        self.inner.model = self._full.subset(*visible_masks(self._full, st.pos_ned_m, st.q_frd_to_ned, obs.t_s, self.camera))
+        masks = visible_masks(self._full, st.pos_ned_m, st.q_frd_to_ned, obs.t_s, self.camera)
+        if self.memory_s > 0.0:
+            for seen, now in zip(self._seen_s, masks):
+                seen[now] = obs.t_s
+            masks = tuple(seen >= obs.t_s - self.memory_s for seen in self._seen_s)
+        self.inner.model = self._full.subset(*masks)
         return self.inner.act(obs)
 
     @property

@@ -136,6 +136,7 @@ comp = Companion(CompanionConfig(model=Path(sys.argv[1]), mavlink_url="udpin:127
 comp.link.tel.pos_ned_m, comp.link.tel.vel_ned_m_s = (1.0, 0.5, -3.0), (4.0, 0.2, 0.0)
 s = comp.runtime.image_size_px
 class Frame:
+    t_us = 0
     depth = np.full((3, s, s), 0.5, np.float32)
     bem = np.zeros((3, s, s), np.float32)
 vx, vy = comp._policy_velocity(Frame())
@@ -162,7 +163,7 @@ def test_that_the_companion_runs_a_decision_with_numpy_onnxruntime_pymavlink_and
     assert {"numpy", "onnxruntime", "pymavlink", "zenoh"} <= set(third_party.split())
     assert set(ours.split()) <= {"autopilot_bridge", "autopilot_bridge.__main__", "autopilot_bridge.companion",
                                  "autopilot_bridge.config", "autopilot_bridge.frames", "autopilot_bridge.telemetry",
-                                 "perception", "perception.msgs", "policy", "policy.features", "policy.runtime",
+                                 "perception", "perception.msgs", "policy", "policy.features", "policy.history", "policy.runtime",
                                  "sitl", "sitl.bus", "sitl.msgs"}, ours
 
 

@@ -106,3 +106,23 @@ def test_that_a_view_needs_a_candidate_expert_and_a_known_view():
         make_policy("sps", view="lidar")
     with pytest.raises(ValueError, match="needs a candidate expert"):
         make_policy("straight", view="camera")
+
+
+def test_that_a_view_with_memory_keeps_what_it_saw_for_that_long_and_then_forgets_it():
+    # The sphere beside the vehicle is in view when the nose points at it (yaw 90°) at t = 5 s,
+    # then out of view with the nose ahead. With 1 s of memory the expert still dodges away from
+    # it at 5.9 s (as the full expert does) and has forgotten it at 6.1 s (as the memoryless one).
+    ahead = [18.0, 0.0, -3.0]
+    beside = [10.0, 1.6, -3.0]
+    scene = Scene(kind="static", static=StaticSpheres(np.array([ahead, beside]), np.array([0.8, 0.8])))
+    mem = make_policy("sps", preset="student_xy", view="camera", view_memory_s=1.0)
+    mem.reset(scene, 5.0)
+    st = VehicleState(5_000_000, tuple(POS), (5.0, 0.0, 0.0), YAW_90, (0.0, 0.0, 0.0))
+    mem.act(Observation(5.0, 5.0, st, 5.0, 60.0, 3.0))
+    assert len(mem.inner.model.sr) == 1 and mem.inner.model.sc[0, 1] == pytest.approx(1.6)  # only the one beside
+    assert mem.act(_obs(5.9)).vel_ned_m_s[1] < -0.5 and len(mem.inner.model.sr) == 2  # remembered
+    assert mem.act(_obs(6.1)).vel_ned_m_s[1] > 0.5 and len(mem.inner.model.sr) == 1  # forgotten
+    with pytest.raises(ValueError, match="view_memory_s needs a view"):
+        make_policy("sps", view_memory_s=1.0)
+    with pytest.raises(ValueError, match="view_memory_s must be >= 0"):
+        make_policy("sps", view="camera", view_memory_s=-1.0)
