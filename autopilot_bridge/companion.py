@@ -102,6 +102,10 @@ class Companion:
                                                         self.cfg.course_alt_m, tel.pos_ned_m[1]))
         t0, w0 = time.process_time(), time.perf_counter()
         try:
+            last = self.history.last_t_us
+            if last is not None and frame.t_us <= last:  # the simulator or perception started again
+                log.warning("frame time went back (%d -> %d us): frame history restarted", last, frame.t_us)
+                self.history.reset()
             depth, bem = self.history.stack(frame.t_us, frame.depth, frame.bem)
             vx, vy = self.runtime.velocity_command(depth, bem, feats, self.cfg.speed_m_s)
         except Exception as e:  # any runtime failure: hold, say why

@@ -94,9 +94,9 @@ class StudentConfig:
     history_step_s: float = 0.0
 
     def __post_init__(self) -> None:
-        from policy.history import FrameHistory
+        from policy.history import check_history
 
-        FrameHistory(self.history_frames, self.history_step_s)  # validates the pair
+        check_history(self.history_frames, self.history_step_s)
         if self.backbone not in BACKBONES:
             raise ValueError(f"unknown backbone {self.backbone!r}; choose one of {', '.join(BACKBONES)}")
         if self.head not in HEADS:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
-from policy.history import FrameHistory
+from policy.history import FrameHistory, check_history
 
 __all__ = ["OnnxPolicyRuntime", "ModelFileError", "InputError"]
 
@@ -52,9 +52,9 @@ class OnnxPolicyRuntime:
         except (KeyError, ValueError) as e:
             raise ModelFileError(f"{path}: not a fusionfly student model (metadata {e} missing)") from None
         try:
-            self.history_frames = int(self.preprocessing.get("history_frames", 1))
+            self.history_frames = self.preprocessing.get("history_frames", 1)
             self.history_step_s = float(self.preprocessing.get("history_step_s", 0.0))
-            FrameHistory(self.history_frames, self.history_step_s)
+            check_history(self.history_frames, self.history_step_s)
         except (TypeError, ValueError) as e:
             raise ModelFileError(f"{path}: bad frame history in its metadata ({e})") from None
         if expected_variant is not None and expected_variant != self.variant:

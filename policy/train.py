@@ -108,8 +108,11 @@ class InMemorySamples:
         self.label, self.obstacles, self.meta = cat("label"), cat("obstacles"), cat("meta")
         self.history_frames = history_frames
         rows, start = [], 0
-        for s in shards.values():
-            rows.append(start + lag_indices(s["meta"][:, 0], history_frames, history_step_s))
+        for name, s in shards.items():
+            try:
+                rows.append(start + lag_indices(s["meta"][:, 0], history_frames, history_step_s))
+            except ValueError as e:
+                raise ValueError(f"shard {name}: {e}") from None
             start += len(s["label"])
         self.frame_rows = np.concatenate(rows) if rows else np.zeros((0, history_frames), np.int64)  # (N, frames)
 
@@ -118,8 +121,11 @@ class InMemorySamples:
 
     def batch(self, idx: np.ndarray, flip: np.ndarray | None, device: torch.device):
         rows = self.frame_rows[idx]  # (B, frames): the sample itself, then its earlier frames
-        d = torch.from_numpy(self.depth[rows.reshape(-1)].astype(np.float32).reshape(*rows.shape, *self.depth.shape[1:]))
-        b = torch.from_numpy(self.bem[rows.reshape(-1)].astype(np.float32).reshape(*rows.shape, *self.bem.shape[1:]))
+
+        def frames(a: np.ndarray) -> torch.Tensor:  # (B, frames, S, S) float32
+            return torch.from_numpy(a[rows.reshape(-1)].astype(np.float32).reshape(*rows.shape, *a.shape[1:]))
+
+        d, b = frames(self.depth), frames(self.bem)
         st = torch.from_numpy(self.state[idx].copy())
         lab = torch.from_numpy(self.label[idx].copy())
         obs = torch.from_numpy(self.obstacles[idx].copy())

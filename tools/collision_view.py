@@ -3,7 +3,8 @@
 
 Flies an exported student through the first N test scenes of one kind at one
 speed in the in-process runner, and for every collision finds the obstacle hit (the static
-sphere or trunk nearest to the last recorded position) and asks, with the view-limited expert's
+sphere or trunk nearest to the last recorded decision's position, at most one control period
+before the contact) and asks, with the view-limited expert's
 rule (``policy.experts.visible.visible_masks``), whether it was inside the camera's frustum at
 the decisions 0, 0.3, 0.6, 1.0 and 1.5 s before the end. A student that mostly hits obstacles it
 has seen for a second fails on what it sees, which memory cannot mend; one that hits obstacles
@@ -33,6 +34,7 @@ def _flight(args: tuple[str, str, float]) -> tuple[str, str, list[bool] | None]:
 
     from policy.experts import make_policy
     from policy.experts.visible import visible_masks
+    from policy.runner import FlightConfig
     from policy.sweep import FlightSpec, run_flight
     from sitl.world import scene_from_spec
 
@@ -45,14 +47,17 @@ def _flight(args: tuple[str, str, float]) -> tuple[str, str, list[bool] | None]:
     expert = make_policy("sps")  # only for its obstacle model (x-sorted spheres and trunks)
     expert.reset(scene_from_spec(scene_spec), speed)
     m = expert.model
+    if len(m.sr) + len(m.cr) == 0:
+        return scene_spec, "collision", None  # nothing static to attribute it to
     p = rec[["x_m", "y_m", "z_m"]].to_numpy()[-1]
     d_sph = np.linalg.norm(m.sc - p, axis=1) - m.sr if len(m.sr) else np.array([np.inf])
     d_cyl = np.linalg.norm(m.cxy - p[:2], axis=1) - m.cr if len(m.cr) else np.array([np.inf])
     sphere = d_sph.min() <= d_cyl.min()
     i = int(np.argmin(d_sph if sphere else d_cyl))
     seen = []
+    rate_hz = FlightConfig().control_rate_hz  # the record has one row per decision
     for lag in LAGS_S:
-        row = rec.iloc[max(0, len(rec) - 1 - int(round(lag * 30)))]
+        row = rec.iloc[max(0, len(rec) - 1 - int(round(lag * rate_hz)))]
         masks = visible_masks(m, (row.x_m, row.y_m, row.z_m), (row.qw, row.qx, row.qy, row.qz), float(row.t_s))
         seen.append(bool(masks[0][i] if sphere else masks[1][i]))
     return scene_spec, "collision", seen

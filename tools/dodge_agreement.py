@@ -66,7 +66,8 @@ def main() -> int:
     defaults = TrainConfig(dataset_dir=a.data, out_dir=Path("."))
     manifest = load_manifest(a.data, image_size_px=net.cfg.image_size_px)
     _, val = split_by_scene(manifest.shards, defaults.val_fraction, defaults.seed)
-    data = InMemorySamples(load_shards(manifest, names=val), net.cfg.state_dim)
+    data = InMemorySamples(load_shards(manifest, names=val), net.cfg.state_dim, net.cfg.history_frames,
+                           net.cfg.history_step_s)
     idx = np.arange(0, len(data), 3)
     preds = []
     with torch.no_grad():

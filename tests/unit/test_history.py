@@ -61,6 +61,22 @@ def test_that_a_reset_starts_a_new_flight_and_bad_input_is_refused():
         FrameHistory(3, 0.0)
     with pytest.raises(ValueError, match="increase"):
         lag_indices(np.array([0.0, 0.1, 0.1]), 3, 0.5)
+    assert lag_indices(np.array([0.0, 0.1, 0.1]), 1, 0.0).ravel().tolist() == [0, 1, 2]  # no history: no check
+    with pytest.raises(ValueError, match="3, S, S"):
+        FrameHistory(3, 0.5).stack(0, np.zeros((S, S), np.float32), np.zeros((S, S), np.float32))
+    # a step of whole frames plus the tolerance puts the cut-off on a frame: refused, not guessed
+    with pytest.raises(ValueError, match="cut-off on a sample"):
+        lag_indices(np.array(_times_us(range(60))) * 1e-6, 3, 10 / 30 + 1e-3)
+
+
+def test_that_a_gap_longer_than_the_history_starts_it_again():
+    h = FrameHistory(3, 0.5)
+    for k in range(40):
+        h.stack(_times_us([k])[0], *_frame(k))
+    d, _ = h.stack(_times_us([80])[0], *_frame(80))  # 40 frames (1.33 s) missed: older than the history
+    assert [int(d[c, 0, 0]) for c in range(3)] == [80, 80, 80]
+    d, _ = h.stack(_times_us([100])[0], *_frame(100))  # 20 frames missed: within the history
+    assert [int(d[c, 0, 0]) for c in range(3)] == [100, 80, 80]
 
 
 def test_that_training_samples_take_their_earlier_frames_from_their_own_flight():
@@ -111,3 +127,34 @@ def test_that_an_exported_model_carries_its_history_to_the_runtime(tmp_path):
     onnx.save(m, str(tmp_path / "bad.onnx"))
     with pytest.raises(ModelFileError, match="frame history"):
         OnnxPolicyRuntime(tmp_path / "bad.onnx")
+
+
+def test_that_the_runner_student_flies_on_stacked_frames(tmp_path):
+    # StudentPolicy (the in-process runner's and DAgger's student) stacks its frames with the
+    # model's history and starts a new history at each flight's reset
+    from types import SimpleNamespace
+
+    from policy.export import export_onnx
+    from policy.interface import Observation
+    from policy.model import StudentConfig, StudentNet
+    from policy.runtime import OnnxPolicyRuntime
+    from policy.student import StudentPolicy
+    from sitl.msgs import VehicleState
+
+    cfg = StudentConfig(variant="depth_only", image_size_px=32, history_frames=3, history_step_s=0.5)
+    pol = StudentPolicy(OnnxPolicyRuntime(export_onnx(StudentNet(cfg), tmp_path / "h.onnx")))
+    seen = []
+    real = pol.runtime.velocity_command
+    pol.runtime.velocity_command = lambda d, b, st, v: (seen.append(d[:, 0, 0].tolist()), real(d, b, st, v))[1]
+    st = VehicleState(0, (0.0, 0.0, -3.0), (5.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for flight in range(2):
+        pol.reset(None, 5.0)
+        for k in range(20):
+            t_us = _times_us([k])[0]
+            frame = SimpleNamespace(t_us=t_us, net_depth=np.full((3, 32, 32), k / 64 + flight / 2, np.float32),
+                                    net_bem=np.zeros((3, 32, 32), np.float32))
+            obs = Observation(t_us * 1e-6, t_us * 1e-6, st, 5.0, 60.0, 3.0, frame=frame)
+            assert np.isfinite(pol.act(obs).vel_ned_m_s[:2]).all()
+    want = lambda k, f: [a / 64 + f / 2 for a in (k, max(k - 15, 0), max(k - 30, 0))]  # noqa: E731
+    assert seen[0] == want(0, 0) and seen[19] == want(19, 0)
+    assert seen[20] == want(0, 1) and seen[39] == want(19, 1)  # the second flight starts afresh
