@@ -39,6 +39,16 @@ def model_path(tmp_path_factory):
     return export_onnx(StudentNet(StudentConfig(variant="depth_only", image_size_px=SIZE)), tmp_path_factory.mktemp("m") / "s.onnx")
 
 
+@pytest.fixture(scope="module")
+def history_model_path(tmp_path_factory):
+    """The same, with a frame history (policy.history): channels = now, 0.5 s and 1 s ago."""
+    import torch
+
+    torch.manual_seed(3)
+    cfg = StudentConfig(variant="depth_only", image_size_px=SIZE, history_frames=3, history_step_s=0.5)
+    return export_onnx(StudentNet(cfg), tmp_path_factory.mktemp("mh") / "h.onnx")
+
+
 def _fly_tool(out: Path, model: Path, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(ROOT / "tools" / "fly"), "--out", str(out), "--model", str(model), *args],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
@@ -64,12 +74,18 @@ def test_that_the_full_stack_flies_a_seeded_course_in_lockstep_and_writes_the_fl
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
-def test_that_a_lockstep_multi_process_flight_matches_the_in_process_runner(tmp_path, model_path):
+@pytest.mark.parametrize("which", ["one_frame", "frame_history"])
+def test_that_a_lockstep_multi_process_flight_matches_the_in_process_runner(tmp_path, request, which):
     """Same scene, same model: the transport must not change the flight. An obstacle-free course
     keeps the policy's input a smooth function of the pose, so the comparison measures the
-    transport (MAVLink float32 telemetry, Zenoh frames, the take-off choreography), not chaos."""
+    transport (MAVLink float32 telemetry, Zenoh frames, the take-off choreography), not chaos.
+    A model with a frame history must fly in the stack as in the runner (the companion stacks its
+    frames; a shape or clock error there would hold the vehicle and part the flights). This
+    untrained network's output hardly depends on its input, so the test does not tell which
+    earlier frames were picked: tests/unit/test_history.py checks that rule."""
     from sitl.world import Scene, save_scene
 
+    model_path = request.getfixturevalue("model_path" if which == "one_frame" else "history_model_path")
     scene = Scene(kind="static")
     path = tmp_path / "empty.json"
     save_scene(scene, path)
