@@ -32,7 +32,7 @@ def _flight(args: tuple[str, str, float]) -> tuple[str, str, list[bool] | None]:
     policy, scene_spec, speed = args
     import pandas as pd
 
-    from policy.experts import make_policy
+    from policy.experts.common import FeasibilityConfig, ObstacleModel
     from policy.experts.visible import visible_masks
     from policy.runner import FlightConfig
     from policy.sweep import FlightSpec, run_flight
@@ -44,9 +44,7 @@ def _flight(args: tuple[str, str, float]) -> tuple[str, str, list[bool] | None]:
         if r["outcome"] != "collision":
             return scene_spec, r["outcome"], None
         rec = pd.read_parquet(r["record"])
-    expert = make_policy("sps")  # only for its obstacle model (x-sorted spheres and trunks)
-    expert.reset(scene_from_spec(scene_spec), speed)
-    m = expert.model
+    m = ObstacleModel(scene_from_spec(scene_spec), FeasibilityConfig())  # x-sorted spheres and trunks
     if len(m.sr) + len(m.cr) == 0:
         return scene_spec, "collision", None  # nothing static to attribute it to
     p = rec[["x_m", "y_m", "z_m"]].to_numpy()[-1]

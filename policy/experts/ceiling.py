@@ -2,7 +2,8 @@
 
 Not a policy. Knowing the whole static scene in advance, a beam search looks for a flight from
 the start (x = 0, the course altitude, at rest) to the goal line that keeps the vehicle's
-sphere clear of every obstacle, the ground, the ceiling and the side walls, with:
+sphere clear of every obstacle, the ground, the ceiling and the side walls (the scene's own
+clearance query, ``sitl.world.queries``, on the obstacles near each step), with:
 - the forward speed ramping up at ``forward_accel_m_s2`` to ``speed_m_s`` and then constant
   (the experts fly at v_set);
 - lateral and vertical accelerations from a small set, held for ``dt_s``, at most
@@ -27,6 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sitl.world.queries import clearance_to_obstacles
+from sitl.world.scene import ObstacleSnapshot
+
 __all__ = ["CeilingConfig", "passable"]
 
 
@@ -47,22 +51,12 @@ class CeilingConfig:
             raise ValueError("speed, accelerations and dt must be > 0 and beam >= 1")
 
 
-def _clearance(scene, px: float, py: np.ndarray, pz: np.ndarray, radius_m: float) -> np.ndarray:
-    """(P,) clearance of vehicle spheres at (px, py, pz) NED to the static obstacles and the box."""
-    c = scene.course
-    out = np.minimum.reduce([py - c.y_min_m, c.y_max_m - py, -pz - c.alt_min_m, c.alt_max_m + pz])
-    sc, sr = scene.static.centers_ned_m, scene.static.radii_m
-    near = np.abs(sc[:, 0] - px) < sr + radius_m + 0.5
-    if near.any():
-        d = np.sqrt((sc[near, 0] - px) ** 2 + (sc[near, 1][None] - py[:, None]) ** 2
-                    + (sc[near, 2][None] - pz[:, None]) ** 2) - sr[near][None]
-        out = np.minimum(out, d.min(axis=1))
-    cxy, cr = scene.cylinders.centers_xy_m, scene.cylinders.radii_m
-    near = np.abs(cxy[:, 0] - px) < cr + radius_m + 0.5
-    if near.any():  # trunks are taller than the box: their top is never reached
-        d = np.sqrt((cxy[near, 0] - px) ** 2 + (cxy[near, 1][None] - py[:, None]) ** 2) - cr[near][None]
-        out = np.minimum(out, d.min(axis=1))
-    return out - radius_m
+def _near(scene, x_lo_m: float, x_hi_m: float, pad_m: float) -> ObstacleSnapshot:
+    """The static spheres and trunks whose x extent comes within ``pad_m`` of [x_lo, x_hi]."""
+    st, cy = scene.static, scene.cylinders
+    s = (st.centers_ned_m[:, 0] + st.radii_m > x_lo_m - pad_m) & (st.centers_ned_m[:, 0] - st.radii_m < x_hi_m + pad_m)
+    c = (cy.centers_xy_m[:, 0] + cy.radii_m > x_lo_m - pad_m) & (cy.centers_xy_m[:, 0] - cy.radii_m < x_hi_m + pad_m)
+    return ObstacleSnapshot(st.centers_ned_m[s], st.radii_m[s], cy.centers_xy_m[c], cy.radii_m[c], cy.heights_m[c])
 
 
 def passable(scene, cfg: CeilingConfig = CeilingConfig()) -> tuple[bool, float]:
@@ -83,10 +77,14 @@ def passable(scene, cfg: CeilingConfig = CeilingConfig()) -> tuple[bool, float]:
         ay, az = np.tile(controls[:, 0], n), np.tile(controls[:, 1], n)
         vz1 = vz0 + az * dt
         ok = (vz1 >= -cfg.vz_up_max_m_s) & (vz1 <= cfg.vz_down_max_m_s)
+        step_x = vx0 * dt + 0.5 * ax * dt * dt
+        # this step's obstacles, and those up to the ranking's 0.5 m cap beyond it
+        near = _near(scene, x, x + step_x, cfg.vehicle_radius_m + 0.5)
         for frac in (0.25, 0.5, 0.75, 1.0):
             s = frac * dt
-            c = _clearance(scene, x + vx0 * s + 0.5 * ax * s * s, y0 + vy0 * s + 0.5 * ay * s * s,
-                           z0 + vz0 * s + 0.5 * az * s * s, cfg.vehicle_radius_m)
+            pos = np.column_stack([np.full(n * k, x + vx0 * s + 0.5 * ax * s * s), y0 + vy0 * s + 0.5 * ay * s * s,
+                                   z0 + vz0 * s + 0.5 * az * s * s])
+            c = clearance_to_obstacles(near, scene.course, pos, cfg.vehicle_radius_m)
             ok &= c > 0.0
             clr = np.minimum(clr, c)
         new = np.column_stack([y0 + vy0 * dt + 0.5 * ay * dt * dt, z0 + vz0 * dt + 0.5 * az * dt * dt,
@@ -104,6 +102,6 @@ def passable(scene, cfg: CeilingConfig = CeilingConfig()) -> tuple[bool, float]:
         _, fine = np.unique(fine_cell, axis=0, return_index=True)
         rest = np.setdiff1d(np.sort(fine), coarse, assume_unique=True)[:max(cfg.beam - len(coarse), 0)]
         states = new[np.sort(np.concatenate([coarse, rest]))]
-        x += vx0 * dt + 0.5 * ax * dt * dt
+        x += step_x
         t += dt
     return True, x
