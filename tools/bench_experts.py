@@ -2,7 +2,9 @@
 """The paper's expert experiment: SPS versus the 16 × 16 planar grid on held-out test seeds.
 
 Scenes forest / static / mixed × speeds 5, 9, 13, 17 m/s, ``--flights`` test seeds per cell
-(default 50), both experts on the same seeds (paired). Reports per cell: success rate with a 95 %
+(default 50), every expert on the same seeds (paired). Besides the paper's two, ``plan``
+(not in the paper, policy/experts/planned.py: the whole course planned once, then tracked)
+flies the same cells; ``--experts sps,grid`` leaves it out. Reports per cell: success rate with a 95 %
 Wilson interval, mean of the per-flight mean and max acceleration (every flight, crashed ones
 included, over its OFFBOARD part), mean planning time per decision. Writes ``experts.md`` and
 PNG plots under ``--out``; results are appended to ``--out/results.jsonl`` as they arrive, so an
@@ -26,7 +28,10 @@ from policy.sweep import FlightSpec, run_sweep, wilson_interval  # noqa: E402
 
 SCENES = ("forest", "static", "mixed")
 SPEEDS = (5.0, 9.0, 13.0, 17.0)
-POLICIES = ("sps", "grid")
+POLICIES = ("sps", "grid", "plan")
+PAPER_POLICIES = ("sps", "grid")
+LABELS = {"sps": "SPS", "grid": "16×16 grid", "plan": "plan (not in the paper)"}
+COLOURS = {"sps": "tab:blue", "grid": "tab:red", "plan": "tab:green"}
 PAPER_17 = {"sps": {"forest": 0.80, "static": 0.88, "mixed": 0.84}, "grid": {"forest": 0.38, "static": 0.68, "mixed": 0.68}}
 PAPER_ACC = "SPS max 131.98 m/s², mean 19.45 m/s² in a 17 m/s static scene: ~72 % / ~80 % below the grid"
 
@@ -55,12 +60,12 @@ def aggregate(results: list[dict[str, Any]]) -> dict[tuple[str, str, float], dic
     return out
 
 
-def markdown(cells: dict, scenes: tuple[str, ...], speeds: tuple[float, ...]) -> str:
+def markdown(cells: dict, scenes: tuple[str, ...], speeds: tuple[float, ...], policies: tuple[str, ...] = POLICIES) -> str:
     lines = ["| scene | speed m/s | expert | success | 95 % Wilson | mean acc m/s² | max acc m/s² | plan µs/decision | outcomes |",
              "|---|---|---|---|---|---|---|---|---|"]
     for s in scenes:
         for v in speeds:
-            for p in POLICIES:
+            for p in policies:
                 c = cells.get((p, s, v))
                 if c is None:
                     continue
@@ -71,7 +76,8 @@ def markdown(cells: dict, scenes: tuple[str, ...], speeds: tuple[float, ...]) ->
     return "\n".join(lines)
 
 
-def plots(cells: dict, scenes: tuple[str, ...], speeds: tuple[float, ...], out: Path, results: list[dict]) -> list[str]:
+def plots(cells: dict, scenes: tuple[str, ...], speeds: tuple[float, ...], out: Path, results: list[dict],
+          policies: tuple[str, ...] = POLICIES) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -85,14 +91,15 @@ def plots(cells: dict, scenes: tuple[str, ...], speeds: tuple[float, ...], out: 
     files = []
     fig, axs = plt.subplots(1, len(scenes), figsize=(4.2 * len(scenes), 3.6), sharey=True, squeeze=False)
     for ax, s in zip(axs[0], scenes):
-        for p, col in zip(POLICIES, ("tab:blue", "tab:red")):
+        for p in policies:
+            col = COLOURS[p]
             vs = [v for v in speeds if (p, s, v) in cells]
             rate = np.array([cells[(p, s, v)]["rate"] for v in vs])
             lo = np.array([cells[(p, s, v)]["lo"] for v in vs])
             hi = np.array([cells[(p, s, v)]["hi"] for v in vs])
             ax.errorbar(vs, 100 * rate, yerr=[100 * np.maximum(rate - lo, 0.0), 100 * np.maximum(hi - rate, 0.0)], marker="o", capsize=3, color=col,
-                        label="SPS" if p == "sps" else "16×16 grid")
-            if 17.0 in speeds:
+                        label=LABELS[p])
+            if 17.0 in speeds and p in PAPER_17:
                 ax.plot([17.0], [100 * PAPER_17[p][s]], marker="x", ls="", color=col, ms=9)
         ax.set_title(f"{s} (x: paper @17 m/s)")
         ax.set_xlabel("speed (m/s)")
@@ -112,16 +119,16 @@ def plots(cells: dict, scenes: tuple[str, ...], speeds: tuple[float, ...], out: 
         return files
     spec = next((r["scene"] for r in st if r["outcome"] == "success"), st[0]["scene"])
     scene = scene_from_spec(spec)
-    flights = {p: fly(make_policy(p), scene, FlightConfig(speed_m_s=17.0)) for p in POLICIES}
+    flights = {p: fly(make_policy(p), scene, FlightConfig(speed_m_s=17.0)) for p in policies}
     fig, ax = plt.subplots(figsize=(11, 4.2))
     snap = scene.obstacles_at(0.0)
     for c, r in zip(snap.sphere_centers_ned_m, snap.sphere_radii_m):
         alt = -c[2]
         near = abs(alt - 3.0) < r + 1.0  # spheres within reach of the course altitude are darker
         ax.add_patch(plt.Circle((c[0], c[1]), r, color="0.35" if near else "0.8", alpha=0.6 if near else 0.35, lw=0))
-    for p, col in zip(POLICIES, ("tab:blue", "tab:red")):
+    for p in policies:
         rec = flights[p].record
-        ax.plot(rec["x_m"], rec["y_m"], color=col, lw=1.8, label=f"{'SPS' if p == 'sps' else '16×16 grid'}: {flights[p].outcome.value}")
+        ax.plot(rec["x_m"], rec["y_m"], color=COLOURS[p], lw=1.8, label=f"{LABELS[p]}: {flights[p].outcome.value}")
     ax.set_xlim(-2, 62)
     ax.set_ylim(-10, 10)
     ax.set_aspect("equal")
@@ -134,11 +141,11 @@ def plots(cells: dict, scenes: tuple[str, ...], speeds: tuple[float, ...], out: 
     plt.close(fig)
     files.append("trajectories_static_17.png")
     fig, ax = plt.subplots(figsize=(8, 3.6))
-    for p, col in zip(POLICIES, ("tab:blue", "tab:red")):
+    for p in policies:
         rec = flights[p].record
         acc = np.linalg.norm(rec[["ax_m_s2", "ay_m_s2", "az_m_s2"]].to_numpy(), axis=1)
-        ax.plot(rec["nav_t_s"], acc, color=col, lw=1.2,
-                label=f"{'SPS' if p == 'sps' else '16×16 grid'}: mean {acc.mean():.1f}, max {acc.max():.1f} m/s²")
+        ax.plot(rec["nav_t_s"], acc, color=COLOURS[p], lw=1.2,
+                label=f"{LABELS[p]}: mean {acc.mean():.1f}, max {acc.max():.1f} m/s²")
     ax.set_xlabel("time since OFFBOARD (s)")
     ax.set_ylabel("|acceleration| (m/s²)")
     ax.set_title(f"{spec} at 17 m/s")
@@ -163,7 +170,7 @@ def kernel_baseline(seeds: list[int], speed_m_s: float = 17.0) -> dict[str, floa
     out: dict[str, float] = {}
     fly(make_policy("sps"), scene_from_spec(f"mixed:{seeds[0]}"), FlightConfig(speed_m_s=speed_m_s))  # load the JIT cache
     for kern in ("numba", "numpy"):
-        for p in POLICIES:
+        for p in PAPER_POLICIES:
             plan = n = sim = wall = 0.0
             for kind in ("static", "mixed", "forest"):
                 for seed in seeds:
@@ -188,23 +195,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speeds", default=",".join(f"{v:g}" for v in SPEEDS), help="m/s, comma separated")
     ap.add_argument("--baseline-seeds", type=int, default=5,
                     help="seeds per scene flown again at 17 m/s with the numpy reference kernels, in this run (0: skip)")
+    ap.add_argument("--experts", default=",".join(POLICIES), help="comma separated; sps and grid are required")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     if a.flights < 1:
         ap.error("--flights must be >= 1")
+    policies = tuple(p for p in a.experts.split(",") if p)
+    if not set(PAPER_POLICIES) <= set(policies) or not set(policies) <= set(POLICIES):
+        ap.error(f"--experts must hold sps and grid and may add plan, got {a.experts!r}")
     scenes = tuple(s for s in a.scenes.split(",") if s)
     speeds = tuple(float(v) for v in a.speeds.split(",") if v)
     from sitl.world import seeds_for_split
 
     seeds = seeds_for_split("test", a.flights)
-    specs = [FlightSpec(p, f"{s}:{seed}", v, seed=seed) for s in scenes for seed in seeds for v in speeds for p in POLICIES]
+    specs = [FlightSpec(p, f"{s}:{seed}", v, seed=seed) for s in scenes for seed in seeds for v in speeds for p in policies]
     a.out.mkdir(parents=True, exist_ok=True)
     summary = run_sweep(specs, a.out / "results.jsonl", workers=a.workers, progress=not a.no_progress)
     results = [r for r in summary.results if r.get("outcome") != "error"]
     errors = [r for r in summary.results if r.get("outcome") == "error"]
     cells = aggregate(results)
-    table = markdown(cells, scenes, speeds)
+    table = markdown(cells, scenes, speeds, policies)
     paper = ("Paper (17 m/s success): SPS forest 80 %, static 88 %, dynamic (mixed) 84 %; "
              "16×16 grid forest 38 %, static 68 %, dynamic 68 %. " + PAPER_ACC + ".")
 
@@ -225,20 +236,24 @@ def main(argv: list[str] | None = None) -> int:
         "plan_speedup": plan("grid") / max(plan("sps"), 1e-12),
         "accel_max_ratio": cs["acc_max"] / cg["acc_max"] if cs and cg else None,
         "accel_mean_ratio": cs["acc_mean"] / cg["acc_mean"] if cs and cg else None,
-        "rtf_expert": rtf(POLICIES),
+        "rtf_expert": rtf(PAPER_POLICIES),
         "rtf_sps": rtf(("sps",)),
         "rtf_grid": rtf(("grid",)),
         "plan_us_sps": 1e6 * plan("sps"),
         "plan_us_grid": 1e6 * plan("grid"),
         "flights": len(results),
+        **({"plan_success_17": {s: cells[("plan", s, 17.0)]["rate"] for s in scenes if ("plan", s, 17.0) in cells},
+            "rtf_plan": rtf(("plan",)), "plan_us_plan": 1e6 * plan("plan")} if "plan" in policies else {}),
         "errors": len(errors),
     }
     if a.baseline_seeds > 0:
         key["kernel_baseline_17"] = kernel_baseline(list(seeds)[: a.baseline_seeds])
-    files = [] if a.no_plots else plots(cells, scenes, speeds, a.out, results)
+    files = [] if a.no_plots else plots(cells, scenes, speeds, a.out, results, policies)
     doc = [f"# Expert experiment: SPS vs 16×16 grid ({a.flights} test seeds per cell)", "", table, "", paper, "",
            "accel ratios = SPS / grid in the 17 m/s static cell (mean over flights of per-flight max / mean |a|); "
-           "plan_speedup = grid / SPS mean wall time per decision over all cells; rtf = simulated s per wall s per worker; "
+           "plan_speedup = grid / SPS mean wall time per decision over all cells; rtf = simulated s per wall s per worker "
+           "(rtf_expert: SPS and grid); plan = not in the paper: the whole course planned at the first decision "
+           "(a beam search over a point mass, privileged, moving spheres included) and tracked (policy/experts/planned.py); "
            "kernel_baseline_17 = the same 17 m/s flights with the compiled clearance kernels (default) and the numpy reference, on one core.",
            "", "```json", json.dumps(key, indent=1), "```", ""] + [f"![{f}]({f})" for f in files]
     (a.out / "experts.md").write_text("\n".join(doc) + "\n")

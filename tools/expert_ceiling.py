@@ -2,7 +2,7 @@
 """How many held-out courses can be flown at all at this speed? The ceiling under the experts.
 
 For each of the first N test scenes of each kind, ``policy.experts.ceiling.passable`` searches
-offline, knowing the whole scene, for a clear flight of a point mass with the stated
+offline, knowing the whole static scene, for a clear flight of a point mass with the stated
 accelerations (module docstring); in the same worker the SPS expert flies the scene in the
 in-process runner. Printed: per kind, the scenes found passable, SPS's successes, and SPS's
 successes among the passable ones. A target for an expert above the share of passable scenes

@@ -18,12 +18,14 @@ from typing import Any, Callable
 
 from policy.experts.common import FeasibilityConfig, ScoreConfig, StraightLine
 from policy.experts.grid import GridConfig, GridExpert
+from policy.experts.planned import PlannedConfig, PlannedExpert
 from policy.experts.sps import SPS_PRESETS, SpsConfig, SpsExpert
 from policy.experts.vitfly import VitflyConfig, VitflyExpert
 from policy.interface import Policy
 
 __all__ = ["SPS_PRESETS", "make_policy", "POLICIES", "SpsExpert", "SpsConfig", "GridExpert", "GridConfig",
-           "VitflyExpert", "VitflyConfig", "FeasibilityConfig", "ScoreConfig", "StraightLine"]
+           "VitflyExpert", "VitflyConfig", "PlannedExpert", "PlannedConfig", "FeasibilityConfig", "ScoreConfig",
+           "StraightLine"]
 
 
 def _build_config(cls: type, kw: dict[str, Any]) -> Any:
@@ -41,6 +43,10 @@ def _build_config(cls: type, kw: dict[str, Any]) -> Any:
                              + "".join(f", {n}.*" for n in nested))
         nested[owner][k] = v
     defaults = cls()
+    for owner, values in ((defaults, flat), *((getattr(defaults, n), f) for n, f in nested.items())):
+        for k, v in values.items():  # a flag given as text ("False" from a command line) would be truthy
+            if isinstance(getattr(owner, k, None), bool) and not isinstance(v, bool):
+                raise ValueError(f"option {k!r} must be true or false, got {v!r}")
     for n, fields in nested.items():  # start from the config's own nested defaults
         flat[n] = dataclasses.replace(getattr(defaults, n), **fields)
     return cls(**flat)
@@ -58,6 +64,10 @@ def _grid(**kw: Any) -> Policy:
     return GridExpert(_build_config(GridConfig, kw))
 
 
+def _planned(**kw: Any) -> Policy:
+    return PlannedExpert(_build_config(PlannedConfig, kw))
+
+
 def _vitfly(**kw: Any) -> Policy:
     seed = kw.pop("seed", 0)
     return VitflyExpert(_build_config(VitflyConfig, kw), seed=seed)
@@ -67,12 +77,13 @@ POLICIES: dict[str, Callable[..., Policy]] = {
     "sps": _sps,
     "grid": _grid,
     "vitfly": _vitfly,
+    "plan": _planned,
     "straight": StraightLine,
 }
 
 
 def make_policy(name: str, **kw: Any) -> Policy:
-    """A fresh policy by registry name (``sps``, ``grid``, ``vitfly``, ``straight``)."""
+    """A fresh policy by registry name (``sps``, ``grid``, ``vitfly``, ``plan``, ``straight``)."""
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
     kw = dict(kw)
@@ -80,7 +91,7 @@ def make_policy(name: str, **kw: Any) -> Policy:
     memory_s = kw.pop("view_memory_s", None)
     if memory_s is not None and view is None:
         raise ValueError("view_memory_s needs a view (view=camera)")
-    if name in ("sps", "grid"):
+    if name in ("sps", "grid", "plan"):
         kw.pop("seed", None)  # deterministic experts: the flight seed does not change them
     policy = POLICIES[name](**kw)
     if view is None:

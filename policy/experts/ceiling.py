@@ -1,26 +1,27 @@
-"""An offline ceiling for the experts: can a point mass fly the course at this speed at all?
+"""A beam search over a point mass through the whole course: the offline ceiling, and the plan
+the ``plan`` expert (:mod:`policy.experts.planned`) follows.
 
-Not a policy. Knowing the whole static scene in advance, a beam search looks for a flight from
-the start (x = 0, the course altitude, at rest) to the goal line that keeps the vehicle's
-sphere clear of every obstacle, the ground, the ceiling and the side walls (the scene's own
-clearance query, ``sitl.world.queries``, on the obstacles near each step), with:
+Knowing the whole scene in advance, it looks for a flight from a start state (by default x = 0,
+the course altitude, at rest) to the goal line that keeps the vehicle's sphere clear of every
+obstacle, the ground, the ceiling and the side walls, with:
 - the forward speed ramping up at ``forward_accel_m_s2`` to ``speed_m_s`` and then constant
   (the experts fly at v_set);
 - lateral and vertical accelerations from a small set, held for ``dt_s``, at most
   ``lateral_accel_m_s2`` sideways and half of it vertically (none in the forest, whose trunks
-  are taller than the box), the vertical speed inside the controller's 3 m/s up / 2 m/s down;
-- clearance checked at four instants of every step (no tunnelling: at 17 m/s a step is 1.7 m
-  and the smallest sphere 0.1 m across, so the check points are at most 0.43 m apart: a
-  sphere smaller than that can slip between them; the answer is then optimistic, as a
-  ceiling should be).
+  are taller than the box, or with ``vertical=False``), the vertical speed inside the
+  controller's 3 m/s up / 2 m/s down;
+- every step checked as 4 straight pieces between 5 instants, with the experts' own compiled
+  check (:meth:`policy.experts.common.ObstacleModel.sampled_clearance`: piece-to-obstacle
+  distances, so nothing slips between samples; the parabola between two instants deviates from
+  its chord by at most a·(dt/4)²/8 = 0.8 mm at 10 m/s²); moving spheres where they are at each
+  instant when a start time ``t0_s`` is given (``None``: static obstacles only).
 The beam keeps, for every 0.4 m cell of the cross-section (y, altitude), its state with the
 most clearance so far (then the calmest), and fills up to ``beam`` states with one per cell of
 0.2 m in y and z and 1 m/s in vy and vz: a gap off the centre line stays in the beam until it
-is reached. A flight found is a proof that the course is passable for a
-point mass with these limits; none found with a wide beam says it is very likely not.
-A point mass turns at once, where the SITL's vehicle needs about 0.2 s to tilt
-(policy/experts/README.md, the response model): the ceiling is an upper bound.
-Moving spheres are ignored (static and forest scenes only).
+is reached. A flight found is a proof that the course is passable for a point mass with these
+limits; none found with a wide beam says it is very likely not. A point mass turns at once,
+where the SITL's vehicle needs about 0.2 s to tilt (policy/experts/README.md, the response
+model): as a ceiling, the answer is an upper bound.
 """
 from __future__ import annotations
 
@@ -28,10 +29,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl.world.queries import clearance_to_obstacles
-from sitl.world.scene import ObstacleSnapshot
+from policy.experts.common import FeasibilityConfig, ObstacleModel
 
-__all__ = ["CeilingConfig", "passable"]
+__all__ = ["CeilingConfig", "Plan", "PlanStart", "passable", "plan"]
+
+_FRACTIONS = np.array([0.0, 0.25, 0.5, 0.75, 1.0])  # the check instants of a step, in dt
 
 
 @dataclass(frozen=True)
@@ -51,57 +53,120 @@ class CeilingConfig:
             raise ValueError("speed, accelerations and dt must be > 0 and beam >= 1")
 
 
-def _near(scene, x_lo_m: float, x_hi_m: float, pad_m: float) -> ObstacleSnapshot:
-    """The static spheres and trunks whose x extent comes within ``pad_m`` of [x_lo, x_hi]."""
-    st, cy = scene.static, scene.cylinders
-    s = (st.centers_ned_m[:, 0] + st.radii_m > x_lo_m - pad_m) & (st.centers_ned_m[:, 0] - st.radii_m < x_hi_m + pad_m)
-    c = (cy.centers_xy_m[:, 0] + cy.radii_m > x_lo_m - pad_m) & (cy.centers_xy_m[:, 0] - cy.radii_m < x_hi_m + pad_m)
-    return ObstacleSnapshot(st.centers_ned_m[s], st.radii_m[s], cy.centers_xy_m[c], cy.radii_m[c], cy.heights_m[c])
+@dataclass(frozen=True)
+class PlanStart:
+    """Where a search starts (NED, m and m/s); the default is the course start at rest."""
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The clear flight a search found (or, when none, the one that got farthest): one row per
+    step of ``dt_s`` from the start (times relative to it)."""
+    found: bool
+    t_s: np.ndarray  # (K,)
+    pos_ned_m: np.ndarray  # (K, 3)
+    vel_ned_m_s: np.ndarray  # (K, 3)
+    clearance_m: float  # its least clearance (obstacles, walls, ground and ceiling)
+
+    @property
+    def x_reached_m(self) -> float:
+        return float(self.pos_ned_m[-1, 0])
+
+    def at_x(self, x_m: float) -> np.ndarray:
+        """Position (3,) where the plan passes ``x_m`` (linear between steps, clamped to its ends)."""
+        xs = self.pos_ned_m[:, 0]
+        return np.array([np.interp(x_m, xs, self.pos_ned_m[:, i]) for i in range(3)])
 
 
 def passable(scene, cfg: CeilingConfig = CeilingConfig()) -> tuple[bool, float]:
-    """(found, x reached): whether the beam found a clear flight to the goal line, and how far
-    its farthest states got (the goal's x when found)."""
+    """(found, x reached): whether the beam found a clear flight past the static obstacles to
+    the goal line, and how far its farthest states got."""
+    p = plan(scene, cfg)
+    return p.found, p.x_reached_m
+
+
+def _cell_keys(cells: np.ndarray) -> np.ndarray:
+    """One int64 per row of small integer cells (each |value| < 2**14): np.unique on 1-D keys
+    is several times faster than on rows."""
+    key = np.zeros(len(cells), dtype=np.int64)
+    for j in range(cells.shape[1]):
+        key = (key << 15) | (cells[:, j].astype(np.int64) + (1 << 14))
+    return key
+
+
+def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float = 0.0, vertical: bool = True,
+         start: PlanStart | None = None, t0_s: float | None = None, model: ObstacleModel | None = None) -> Plan:
+    """The beam search of the module docstring. A step must keep more than ``min_clearance_m``
+    on all its pieces; ``vertical=False`` keeps the start altitude; ``t0_s`` is the simulated
+    time of the start (moving spheres are then checked where they will be; ``None``: ignored);
+    ``model`` an :class:`ObstacleModel` of ``scene`` to reuse. Of the states that reach the goal
+    line the one with the most clearance (then the calmest) is traced back; when none does, the
+    best of the farthest step."""
+    if model is None:
+        model = ObstacleModel(scene, FeasibilityConfig(vehicle_radius_m=cfg.vehicle_radius_m))
     a = cfg.lateral_accel_m_s2
     lat = np.array([-1.0, -0.5, 0.0, 0.5, 1.0]) * a
-    vert = np.array([0.0]) if scene.kind == "forest" else np.array([-0.5, 0.0, 0.5]) * a
+    vert = np.array([0.0]) if scene.kind == "forest" or not vertical else np.array([-0.5, 0.0, 0.5]) * a
     controls = np.array([(ay, az) for ay in lat for az in vert])
-    states = np.array([[0.0, -cfg.start_alt_m, 0.0, 0.0, np.inf]])  # y, z (NED), vy, vz, min clearance
-    x, t, dt = 0.0, 0.0, cfg.dt_s
+    if start is None:
+        start = PlanStart((0.0, 0.0, -cfg.start_alt_m))
+    x, y_start, z_start = (float(v) for v in start.pos_ned_m)
+    vx, vy_start, vz_start = (float(v) for v in start.vel_ned_m_s)
+    states = np.array([[y_start, z_start, vy_start, vz_start, np.inf]])  # y, z (NED), vy, vz, least clearance
+    dt = cfg.dt_s
     goal = scene.course.goal_x_m
+    dynamic = t0_s is not None
+    t = 0.0
+    steps = [(x, vx, states, np.zeros(1, dtype=np.int64))]  # (x, vx, states, parent index)
+    s = _FRACTIONS * dt
     while x < goal:
-        vx0, vx1 = min(cfg.speed_m_s, cfg.forward_accel_m_s2 * t), min(cfg.speed_m_s, cfg.forward_accel_m_s2 * (t + dt))
-        ax = (vx1 - vx0) / dt
+        vx1 = min(cfg.speed_m_s, vx + cfg.forward_accel_m_s2 * dt) if vx < cfg.speed_m_s else vx
+        ax = (vx1 - vx) / dt
         n, k = len(states), len(controls)
         y0, z0, vy0, vz0, clr = (np.repeat(states[:, i], k) for i in range(5))
         ay, az = np.tile(controls[:, 0], n), np.tile(controls[:, 1], n)
         vz1 = vz0 + az * dt
         ok = (vz1 >= -cfg.vz_up_max_m_s) & (vz1 <= cfg.vz_down_max_m_s)
-        step_x = vx0 * dt + 0.5 * ax * dt * dt
-        # this step's obstacles, and those up to the ranking's 0.5 m cap beyond it
-        near = _near(scene, x, x + step_x, cfg.vehicle_radius_m + 0.5)
-        for frac in (0.25, 0.5, 0.75, 1.0):
-            s = frac * dt
-            pos = np.column_stack([np.full(n * k, x + vx0 * s + 0.5 * ax * s * s), y0 + vy0 * s + 0.5 * ay * s * s,
-                                   z0 + vz0 * s + 0.5 * az * s * s])
-            c = clearance_to_obstacles(near, scene.course, pos, cfg.vehicle_radius_m)
-            ok &= c > 0.0
-            clr = np.minimum(clr, c)
-        new = np.column_stack([y0 + vy0 * dt + 0.5 * ay * dt * dt, z0 + vz0 * dt + 0.5 * az * dt * dt,
-                               vy0 + ay * dt, vz1, clr])[ok]
+        pos = np.empty((n * k, len(s), 3))
+        pos[:, :, 0] = x + vx * s + 0.5 * ax * s * s
+        pos[:, :, 1] = y0[:, None] + vy0[:, None] * s + 0.5 * ay[:, None] * s * s
+        pos[:, :, 2] = z0[:, None] + vz0[:, None] * s + 0.5 * az[:, None] * s * s
+        times = (t0_s if dynamic else 0.0) + t + s
+        # exact up to the ranking's 0.5 m cap above the required clearance, which is all it needs
+        c = model.sampled_clearance(pos, times[None, :], dynamic=dynamic, pad_m=0.5 + min_clearance_m + cfg.vehicle_radius_m).min(axis=1)
+        ok &= c > min_clearance_m
+        clr = np.minimum(clr, c)
+        new = np.column_stack([pos[:, -1, 1], pos[:, -1, 2], vy0 + ay * dt, vz1, clr])
+        parent = np.arange(n * k)[ok] // k
+        new = new[ok]
         if len(new) == 0:
-            return False, x
+            break
         # most clearance first (capped: beyond 0.5 m all states are alike), then the calmest;
         # every 0.4 m cell of (y, z) keeps its best state, so the beam covers the whole cross
         # section (a gap off the centre line survives until it is needed), then the rest of the
         # beam takes one state per 0.2 m / 1 m/s cell of (y, z, vy, vz)
         order = np.lexsort((np.abs(new[:, 2]) + np.abs(new[:, 3]), -np.minimum(new[:, 4], 0.5)))
-        new = new[order]
-        _, coarse = np.unique(np.round(new[:, :2] / 0.4), axis=0, return_index=True)
+        new, parent = new[order], parent[order]
+        _, coarse = np.unique(_cell_keys(np.round(new[:, :2] / 0.4)), return_index=True)
         fine_cell = np.column_stack([np.round(new[:, :2] / 0.2), np.round(new[:, 2:4])])
-        _, fine = np.unique(fine_cell, axis=0, return_index=True)
+        _, fine = np.unique(_cell_keys(fine_cell), return_index=True)
         rest = np.setdiff1d(np.sort(fine), coarse, assume_unique=True)[:max(cfg.beam - len(coarse), 0)]
-        states = new[np.sort(np.concatenate([coarse, rest]))]
-        x += step_x
+        keep = np.sort(np.concatenate([coarse, rest]))
+        states = new[keep]
+        x += vx * dt + 0.5 * ax * dt * dt
+        vx = vx1
         t += dt
-    return True, x
+        steps.append((x, vx, states, parent[keep]))
+    last = steps[-1][2]
+    i = int(np.lexsort((np.abs(last[:, 2]) + np.abs(last[:, 3]), -last[:, 4]))[0])
+    least = float(last[i, 4])
+    rows = []
+    for xs, vxs, st, par in reversed(steps):
+        rows.append((xs, vxs, st[i]))
+        i = int(par[i])
+    rows.reverse()
+    pos = np.array([[xs, r[0], r[1]] for xs, _, r in rows])
+    vel = np.array([[vxs, r[2], r[3]] for _, vxs, r in rows])
+    return Plan(x >= goal, np.arange(len(rows)) * dt, pos, vel, least)

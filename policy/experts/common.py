@@ -248,6 +248,29 @@ class ObstacleModel:
             self._lat = np.ascontiguousarray(np.concatenate([self._lat, new]), dtype=np.float64)
         return self._lat
 
+    def sampled_clearance(self, pos_ned_m: np.ndarray, t_s: np.ndarray, dynamic: bool = True,
+                          pad_m: float = _BROAD_PAD_M) -> np.ndarray:
+        """Piece clearances (C, J) of sampled paths (C, J+1, 3) at times ``t_s`` (broadcast to
+        (C, J+1)): every obstacle (the moving spheres where they are at those times, unless
+        ``dynamic`` is False), minus the vehicle radius, and with ``include_bounds`` the course
+        walls, ground and ceiling; exact below the broad-phase pad ``pad_m``, at least the pad
+        above it (compiled: kernels.sampled_pieces; policy.experts.ceiling)."""
+        pos = np.ascontiguousarray(pos_ned_m, dtype=np.float64)
+        if pos.ndim != 3 or pos.shape[1] < 2 or pos.shape[2] != 3:
+            raise ValueError(f"pos_ned_m must have shape (C, J+1 >= 2, 3), got {pos.shape}")
+        lx = np.ascontiguousarray(np.broadcast_to(np.asarray(t_s, dtype=np.float64), pos.shape[:2])) / self.cfg.dyn_dt_s
+        dr = self.dr if dynamic else self.dr[:0]
+        lat = self._lat
+        if len(dr):
+            if float(lx.min()) < 0:
+                raise ValueError("dynamic obstacles are predicted from t = 0 on")
+            lat = self.ensure_lattice(int(math.floor(float(lx.max()) + 1e-9)) + 2)
+        out = np.empty((pos.shape[0], pos.shape[1] - 1))
+        kernels.sampled_pieces(pos, lx, self.sx, self.sc, self.sr, self.sr_max, self.cx, self.cxy, self.cr, self.ch,
+                               self.cr_max, lat, dr, float(pad_m), self.cfg.vehicle_radius_m, self._bounds,
+                               self.cfg.include_bounds and self.course is not None, out)
+        return out
+
     def dynamic_centers(self, t_s: np.ndarray, subset: np.ndarray | None = None) -> np.ndarray:
         """Dynamic sphere centres (..., N, 3) at times ``t_s`` (any shape): ``scene.obstacles_at``
         on a lattice of ``dyn_dt_s``, cached, linearly interpolated in between."""

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["response_k", "static_pieces", "spheres_min", "cylinders_min", "dynamic_near", "dynamic_min",
-           "dynamic_pieces", "decide", "N_PARAMS"]
+           "dynamic_pieces", "sampled_pieces", "decide", "N_PARAMS"]
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -265,6 +265,21 @@ def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarr
     _paths(p, v0, d, length, speed, delay_s, tau_s, a_max, vz_up, vz_down, segment, tau_out, pos_out)
     _static_raw(pos_out, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, pad, out)
     _finish(pos_out, vehicle_radius, bounds, use_bounds, out)
+
+
+@njit(**_JIT)
+def sampled_pieces(pos: np.ndarray, lattice_x: np.ndarray, sx: np.ndarray, sc: np.ndarray, sr: np.ndarray,
+                   sr_max: float, cx: np.ndarray, cxy: np.ndarray, cr: np.ndarray, ch: np.ndarray, cr_max: float,
+                   lat: np.ndarray, dr: np.ndarray, pad: float, vehicle_radius: float, bounds: np.ndarray,
+                   use_bounds: bool, out: np.ndarray) -> None:
+    """Piece clearances (C, J) of given sampled paths ``pos`` (C, J+1, 3) at lattice steps
+    ``lattice_x`` (C, J+1): static spheres and trunks, the moving spheres (``lat`` must hold
+    the rows up to floor(max lattice_x) + 1), minus the vehicle radius, then the course walls.
+    The candidate check of :func:`decide` without its path model (policy.experts.ceiling)."""
+    _static_raw(pos, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, pad, out)
+    if len(dr):
+        dynamic_pieces(pos, lattice_x, lat, dr, pad, out)
+    _finish(pos, vehicle_radius, bounds, use_bounds, out)
 
 
 # decide()'s scalar parameters: one float64 array per expert, packed by common.decision_params
