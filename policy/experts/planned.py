@@ -10,8 +10,10 @@ such flight exists). It then tracks that plan at every decision:
     a_d   = a_plan(t + lead) + k_p (p_plan(t) − p) + k_v (v_plan(t) − v)
     v_cmd = v + response_s · a_d            (x: at most v_set; z: inside 3 m/s up, 2 m/s down)
 
-where t is the plan's time at the vehicle's x (the plan is indexed by x, so a vehicle that
-falls behind in x is not pulled forward). ``v_cmd`` inverts the controller's velocity loop:
+where t is the time since the plan was made (``index="time"``: a vehicle that fell behind
+catches up with the plan's schedule, for which the moving spheres were planned, at up to
+``speed_margin_m_s`` above v_set) or the plan's time where it passes the vehicle's x
+(``index="x"``). ``v_cmd`` inverts the controller's velocity loop:
 its acceleration is MPC_XY_VEL_P_ACC · (v_cmd − v) − MPC_XY_VEL_D_ACC · a, so a commanded
 acceleration a_d takes v_cmd = v + a_d · (1 + 0.2) / 2.6 = v + 0.46 s · a_d (sitl/params.py);
 ``lead_s`` = 0.14 s ≈ 1 / MC_ROLL_P is the attitude loop's lag. Commanding v_set straight away
@@ -80,7 +82,7 @@ class PlannedExpert:
             raise ValueError(f"v_set_m_s must be > 0, got {v_set_m_s}")
         self.scene, self.v_set_m_s = scene, float(v_set_m_s)
         self.model = ObstacleModel(scene, FeasibilityConfig())
-        self.plan, self.plans_made, self._planned_at_s = None, 0, -math.inf
+        self.plan, self.plans_made, self._plan_t0_s = None, 0, -math.inf
 
     def _make_plan(self, obs: Observation) -> Plan:
         c = self.cfg
@@ -108,14 +110,12 @@ class PlannedExpert:
         v = np.asarray(obs.state.vel_ned_m_s, dtype=np.float64)
         pl = self.plan
         if (pl is None or (not pl.found and p[0] >= pl.x_reached_m - self.v_set_m_s * 0.1)
-                or obs.t_s - self._planned_at_s >= self.cfg.replan_s - 1e-9):
+                or obs.t_s - self._plan_t0_s >= self.cfg.replan_s - 1e-9):
             pl = self.plan = self._make_plan(obs)
-            self._planned_at_s = obs.t_s
             self._plan_t0_s = obs.t_s
         c = self.cfg
         P, V, T = pl.pos_ned_m, pl.vel_ned_m_s, pl.t_s
-        xs = P[:, 0]
-        t_here = float(np.interp(p[0], xs, T)) if c.index == "x" else min(obs.t_s - self._plan_t0_s, float(T[-1]))
+        t_here = float(np.interp(p[0], P[:, 0], T)) if c.index == "x" else min(obs.t_s - self._plan_t0_s, float(T[-1]))
         k = int(min(max(math.floor((t_here + c.lead_s) / (T[1] - T[0])) if len(T) > 1 else 0, 0), max(len(T) - 2, 0)))
         acc = (V[k + 1] - V[k]) / (T[1] - T[0]) if len(T) > 1 else np.zeros(3)
         p_ref = np.array([np.interp(t_here, T, P[:, i]) for i in range(3)])
