@@ -43,6 +43,9 @@ class PlannedConfig:
     forward_accel_m_s2: float = 10.0  # the plan's forward ramp to v_set
     clearance_m: float = 0.3  # the plan keeps this (halved, then 0, when no flight does)
     beam: int = 2000
+    # the plan's time step (its accelerations are held this long); None: 1.7 m of flight at v_set,
+    # within 0.1 .. 0.3 s (0.1 s at 17 m/s, 0.3 s at 5 m/s: the same successes in 2.4x less time)
+    step_s: float | None = None
     vertical: bool = True  # False: plan and fly at the course altitude (vz held, as the xy student)
     dynamic: bool = True  # plan against the moving spheres where they will be (False: static only)
     index: str = "time"  # the plan's time the tracker aims at: where the vehicle's x is ("x") or the clock ("time")
@@ -60,6 +63,8 @@ class PlannedConfig:
             raise ValueError("accelerations and response_s must be > 0 and beam >= 1")
         if self.index not in ("x", "time"):
             raise ValueError(f"index must be 'x' or 'time', got {self.index!r}")
+        if self.step_s is not None and not 0 < self.step_s <= 1.0:
+            raise ValueError(f"step_s must be in (0, 1] s or None, got {self.step_s}")
         if not self.replan_s > 0:
             raise ValueError(f"replan_s must be > 0, got {self.replan_s}")
         if min(self.clearance_m, self.pos_gain_1_s2, self.vel_gain_1_s, self.lead_s) < 0:
@@ -84,11 +89,18 @@ class PlannedExpert:
         self.model = ObstacleModel(scene, FeasibilityConfig())
         self.plan, self.plans_made, self._plan_t0_s = None, 0, -math.inf
 
+    @property
+    def step_s(self) -> float:
+        """The plan's time step at this flight's v_set (PlannedConfig.step_s)."""
+        if self.cfg.step_s is not None:
+            return self.cfg.step_s
+        return min(max(1.7 / self.v_set_m_s, 0.1), 0.3)
+
     def _make_plan(self, obs: Observation) -> Plan:
         c = self.cfg
         ccfg = CeilingConfig(speed_m_s=self.v_set_m_s, lateral_accel_m_s2=c.accel_m_s2,
                              forward_accel_m_s2=c.forward_accel_m_s2, vz_up_max_m_s=c.vz_up_max_m_s,
-                             vz_down_max_m_s=c.vz_down_max_m_s, beam=c.beam)
+                             vz_down_max_m_s=c.vz_down_max_m_s, beam=c.beam, dt_s=self.step_s)
         start = PlanStart(tuple(float(v) for v in obs.state.pos_ned_m), tuple(float(v) for v in obs.state.vel_ned_m_s))
         t0 = obs.t_s if c.dynamic and getattr(self.scene, "has_dynamic", False) else None
         best = None
