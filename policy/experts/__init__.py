@@ -16,6 +16,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable
 
+import numpy as np
+
 from policy.experts.common import FeasibilityConfig, ScoreConfig, StraightLine
 from policy.experts.grid import GridConfig, GridExpert
 from policy.experts.planned import PlannedConfig, PlannedExpert
@@ -45,7 +47,7 @@ def _build_config(cls: type, kw: dict[str, Any]) -> Any:
     defaults = cls()
     for owner, values in ((defaults, flat), *((getattr(defaults, n), f) for n, f in nested.items())):
         for k, v in values.items():  # a flag given as text ("False" from a command line) would be truthy
-            if isinstance(getattr(owner, k, None), bool) and not isinstance(v, bool):
+            if isinstance(getattr(owner, k, None), bool) and not isinstance(v, (bool, np.bool_)):
                 raise ValueError(f"option {k!r} must be true or false, got {v!r}")
     for n, fields in nested.items():  # start from the config's own nested defaults
         flat[n] = dataclasses.replace(getattr(defaults, n), **fields)

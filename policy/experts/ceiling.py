@@ -25,6 +25,7 @@ model): as a ceiling, the answer is an upper bound.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,7 +69,8 @@ class Plan:
     t_s: np.ndarray  # (K,)
     pos_ned_m: np.ndarray  # (K, 3)
     vel_ned_m_s: np.ndarray  # (K, 3)
-    clearance_m: float  # its least clearance (obstacles, walls, ground and ceiling)
+    clearance_m: float  # its least clearance (obstacles, walls, ground, ceiling), capped at 0.5 m above
+    # the required one (the check is exact up to there); NaN when the search took no step
 
     @property
     def x_reached_m(self) -> float:
@@ -90,6 +92,8 @@ def passable(scene, cfg: CeilingConfig = CeilingConfig()) -> tuple[bool, float]:
 def _cell_keys(cells: np.ndarray) -> np.ndarray:
     """One int64 per row of small integer cells (each |value| < 2**14): np.unique on 1-D keys
     is several times faster than on rows."""
+    if len(cells) and np.abs(cells).max() >= 1 << 14:
+        raise ValueError(f"beam cell index {np.abs(cells).max():g} out of range (states far outside the course?)")
     key = np.zeros(len(cells), dtype=np.int64)
     for j in range(cells.shape[1]):
         key = (key << 15) | (cells[:, j].astype(np.int64) + (1 << 14))
@@ -114,6 +118,8 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
         start = PlanStart((0.0, 0.0, -cfg.start_alt_m))
     x, y_start, z_start = (float(v) for v in start.pos_ned_m)
     vx, vy_start, vz_start = (float(v) for v in start.vel_ned_m_s)
+    if len(vert) == 1:  # no vertical moves: the start altitude is kept
+        vz_start = 0.0
     states = np.array([[y_start, z_start, vy_start, vz_start, np.inf]])  # y, z (NED), vy, vz, least clearance
     dt = cfg.dt_s
     goal = scene.course.goal_x_m
@@ -122,7 +128,8 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
     steps = [(x, vx, states, np.zeros(1, dtype=np.int64))]  # (x, vx, states, parent index)
     s = _FRACTIONS * dt
     while x < goal:
-        vx1 = min(cfg.speed_m_s, vx + cfg.forward_accel_m_s2 * dt) if vx < cfg.speed_m_s else vx
+        a_dt = cfg.forward_accel_m_s2 * dt  # toward v_set, from below or from above
+        vx1 = vx + min(max(cfg.speed_m_s - vx, -a_dt), a_dt)
         ax = (vx1 - vx) / dt
         n, k = len(states), len(controls)
         y0, z0, vy0, vz0, clr = (np.repeat(states[:, i], k) for i in range(5))
@@ -160,8 +167,11 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
         t += dt
         steps.append((x, vx, states, parent[keep]))
     last = steps[-1][2]
-    i = int(np.lexsort((np.abs(last[:, 2]) + np.abs(last[:, 3]), -last[:, 4]))[0])
-    least = float(last[i, 4])
+    # the clearances are exact up to 0.5 m above the required one (the check's pad): the most
+    # clearance up to there, then the calmest
+    cap = 0.5 + min_clearance_m
+    i = int(np.lexsort((np.abs(last[:, 2]) + np.abs(last[:, 3]), -np.minimum(last[:, 4], cap)))[0])
+    least = float(min(last[i, 4], cap)) if len(steps) > 1 else math.nan
     rows = []
     for xs, vxs, st, par in reversed(steps):
         rows.append((xs, vxs, st[i]))

@@ -253,8 +253,9 @@ class ObstacleModel:
         """Piece clearances (C, J) of sampled paths (C, J+1, 3) at times ``t_s`` (broadcast to
         (C, J+1)): every obstacle (the moving spheres where they are at those times, unless
         ``dynamic`` is False), minus the vehicle radius, and with ``include_bounds`` the course
-        walls, ground and ceiling; exact below the broad-phase pad ``pad_m``, at least the pad
-        above it (compiled: kernels.sampled_pieces; policy.experts.ceiling)."""
+        walls, ground and ceiling. Obstacles whose surface is farther than ``pad_m`` from a piece's
+        box are left out, so the result is exact below ``pad_m`` − vehicle radius and at least
+        that above it (compiled: kernels.sampled_pieces; policy.experts.ceiling)."""
         pos = np.ascontiguousarray(pos_ned_m, dtype=np.float64)
         if pos.ndim != 3 or pos.shape[1] < 2 or pos.shape[2] != 3:
             raise ValueError(f"pos_ned_m must have shape (C, J+1 >= 2, 3), got {pos.shape}")
@@ -263,7 +264,7 @@ class ObstacleModel:
         lat = self._lat
         if len(dr):
             if float(lx.min()) < 0:
-                raise ValueError("dynamic obstacles are predicted from t = 0 on")
+                raise ValueError(f"dynamic obstacles are predicted from t = 0 on, asked for t = {float(lx.min()) * self.cfg.dyn_dt_s} s")
             lat = self.ensure_lattice(int(math.floor(float(lx.max()) + 1e-9)) + 2)
         out = np.empty((pos.shape[0], pos.shape[1] - 1))
         kernels.sampled_pieces(pos, lx, self.sx, self.sc, self.sr, self.sr_max, self.cx, self.cxy, self.cr, self.ch,

@@ -8,7 +8,7 @@ when the plan passes them, keeping ``clearance_m`` (then half of it, then none, 
 such flight exists). It then tracks that plan at every decision:
 
     a_d   = a_plan(t + lead) + k_p (p_plan(t) − p) + k_v (v_plan(t) − v)
-    v_cmd = v + response_s · a_d            (x: at most v_set; z: inside 3 m/s up, 2 m/s down)
+    v_cmd = v + response_s · a_d    (x: at most v_set + speed_margin_m_s; z: inside 3 m/s up, 2 m/s down)
 
 where t is the time since the plan was made (``index="time"``: a vehicle that fell behind
 catches up with the plan's schedule, for which the moving spheres were planned, at up to
@@ -18,8 +18,13 @@ its acceleration is MPC_XY_VEL_P_ACC · (v_cmd − v) − MPC_XY_VEL_D_ACC · a,
 acceleration a_d takes v_cmd = v + a_d · (1 + 0.2) / 2.6 = v + 0.46 s · a_d (sitl/params.py);
 ``lead_s`` = 0.14 s ≈ 1 / MC_ROLL_P is the attitude loop's lag. Commanding v_set straight away
 instead of the plan's forward ramp left the vehicle too little tilt for the plan's first
-dodge (development runs, README.md). When the plan did not reach the goal, the expert plans
-again from where it is once it is within one step of the plan's end.
+dodge (development runs, README.md). Past the plan's end the plan's acceleration is taken as
+zero. When the plan did not reach the goal, the expert plans again from where it is once it is
+within one plan step of the plan's end (at most once per plan step).
+
+The search runs inside the first decision (about 0.6 s of wall time at 17 m/s in a sphere
+scene): fine in the in-process runner, which waits for every decision, not for a real-time
+stack, which this privileged expert never flies.
 """
 from __future__ import annotations
 
@@ -49,7 +54,7 @@ class PlannedConfig:
     vertical: bool = True  # False: plan and fly at the course altitude (vz held, as the xy student)
     dynamic: bool = True  # plan against the moving spheres where they will be (False: static only)
     index: str = "time"  # the plan's time the tracker aims at: where the vehicle's x is ("x") or the clock ("time")
-    speed_margin_m_s: float = 3.0  # the x command may exceed v_set by this much (to catch up, index="time")
+    speed_margin_m_s: float = 3.0  # the x command may exceed v_set by this much (to catch up with the plan)
     replan_s: float = math.inf  # plan again from the current state this often (inf: once, see module doc)
     pos_gain_1_s2: float = 16.0  # k_p
     vel_gain_1_s: float = 8.0  # k_v
@@ -120,16 +125,17 @@ class PlannedExpert:
         t0 = time.perf_counter()
         p = np.asarray(obs.state.pos_ned_m, dtype=np.float64)
         v = np.asarray(obs.state.vel_ned_m_s, dtype=np.float64)
-        pl = self.plan
-        if (pl is None or (not pl.found and p[0] >= pl.x_reached_m - self.v_set_m_s * 0.1)
-                or obs.t_s - self._plan_t0_s >= self.cfg.replan_s - 1e-9):
+        pl, step = self.plan, self.step_s
+        since = obs.t_s - self._plan_t0_s
+        short = pl is not None and not pl.found and p[0] >= pl.x_reached_m - self.v_set_m_s * step
+        if pl is None or (short and since >= step - 1e-9) or since >= self.cfg.replan_s - 1e-9:
             pl = self.plan = self._make_plan(obs)
-            self._plan_t0_s = obs.t_s
+            self._plan_t0_s, since = obs.t_s, 0.0
         c = self.cfg
         P, V, T = pl.pos_ned_m, pl.vel_ned_m_s, pl.t_s
-        t_here = float(np.interp(p[0], P[:, 0], T)) if c.index == "x" else min(obs.t_s - self._plan_t0_s, float(T[-1]))
-        k = int(min(max(math.floor((t_here + c.lead_s) / (T[1] - T[0])) if len(T) > 1 else 0, 0), max(len(T) - 2, 0)))
-        acc = (V[k + 1] - V[k]) / (T[1] - T[0]) if len(T) > 1 else np.zeros(3)
+        t_here = float(np.interp(p[0], P[:, 0], T)) if c.index == "x" else min(since, float(T[-1]))
+        k = int(math.floor((t_here + c.lead_s) / step + 1e-9))
+        acc = (V[k + 1] - V[k]) / step if 0 <= k < len(T) - 1 else np.zeros(3)  # none past the plan's end
         p_ref = np.array([np.interp(t_here, T, P[:, i]) for i in range(3)])
         v_ref = np.array([np.interp(t_here, T, V[:, i]) for i in range(3)])
         a_d = acc + c.pos_gain_1_s2 * (p_ref - p) + c.vel_gain_1_s * (v_ref - v)

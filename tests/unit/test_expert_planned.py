@@ -1,10 +1,12 @@
 """The plan expert (policy.experts.planned) and the check it shares with the ceiling's search."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from policy.experts import make_policy
+from policy.experts import PlannedExpert, make_policy
 from policy.experts.ceiling import CeilingConfig, PlanStart, plan
 from policy.experts.common import FeasibilityConfig, ObstacleModel
 from policy.interface import Outcome
@@ -37,17 +39,40 @@ def test_that_the_sampled_check_is_the_scene_query_minimised_along_each_piece():
     assert np.all(got[near] <= want[near] + 1e-9 + 0.01)
     assert np.all(got[near] >= want[near] - half_spacing[near] - 0.01)
     assert np.all(got[~near] >= 2.0 - 0.01)
+    # the pad the beam search passes: exact below pad − vehicle radius, at least that above it
+    pad = 0.8
+    low = model.sampled_clearance(np.stack([a, b], axis=1), np.column_stack([t_a, t_b]), pad_m=pad)[:, 0]
+    exact = want < pad - 0.15 - 0.02
+    assert exact.sum() >= 5
+    np.testing.assert_allclose(low[exact], got[exact], atol=1e-12)
+    assert np.all(low[~exact] >= np.minimum(want[~exact], pad - 0.15) - half_spacing[~exact] - 0.01)
 
 
-def test_that_a_search_starts_from_the_given_state():
+def test_that_a_search_starts_from_the_given_state_and_traces_back_one_flight():
     start = PlanStart((10.0, 2.0, -4.0), (5.0, 1.0, 0.0))
-    p = plan(Scene(kind="static"), CeilingConfig(speed_m_s=9.0, beam=100), start=start)
-    assert p.found
+    scene = scene_from_spec("static:2000003")
+    p = plan(scene, CeilingConfig(speed_m_s=9.0, beam=300), start=start, min_clearance_m=0.1)
+    assert p.found and p.pos_ned_m[-1, 0] >= 60.0
     np.testing.assert_allclose(p.pos_ned_m[0], start.pos_ned_m)
     np.testing.assert_allclose(p.vel_ned_m_s[0], start.vel_ned_m_s)
     # forward: from 5 m/s at 10 m/s² to 9 m/s in 0.4 s, then constant
     np.testing.assert_allclose(p.vel_ned_m_s[:6, 0], [5.0, 6.0, 7.0, 8.0, 9.0, 9.0])
-    assert p.pos_ned_m[-1, 0] >= 60.0
+    # one flight, not states of different branches: each step holds its acceleration, so the
+    # position advances by the mean of the two velocities times dt, on every axis
+    dt = p.t_s[1] - p.t_s[0]
+    np.testing.assert_allclose(np.diff(p.pos_ned_m, axis=0), 0.5 * (p.vel_ned_m_s[1:] + p.vel_ned_m_s[:-1]) * dt,
+                               atol=1e-9)
+    # and it is clear: the scene's own query at every step and half step keeps more than 0.1 m
+    v0 = p.vel_ned_m_s[:-1]
+    mid = p.pos_ned_m[:-1] + v0 * dt / 2 + (p.vel_ned_m_s[1:] - v0) * dt / 8  # constant acceleration
+    for q in np.concatenate([p.pos_ned_m, mid]):
+        assert scene.clearance(q, 0.0, 0.15) > 0.1 - 1e-9
+    # faster than v_set at the start: slowed down at the same rate
+    fast = plan(Scene(kind="static"), CeilingConfig(speed_m_s=9.0, beam=50), start=PlanStart((0.0, 0.0, -3.0), (11.0, 0, 0)))
+    np.testing.assert_allclose(fast.vel_ned_m_s[:4, 0], [11.0, 10.0, 9.0, 9.0])
+    # without vertical moves the start altitude is kept, whatever the start's climb rate
+    level = plan(Scene(kind="static"), CeilingConfig(beam=50), vertical=False, start=PlanStart((0.0, 0.0, -3.0), (0, 0, -1.0)))
+    np.testing.assert_allclose(level.pos_ned_m[:, 2], -3.0)
 
 
 def _wall_with_hole(x_m: float, hole: tuple[float, float]) -> StaticSpheres:
@@ -75,16 +100,30 @@ def test_that_the_plan_expert_flies_through_the_one_hole_in_a_wall_at_17_m_s():
     assert fly(make_policy("sps"), scene, FlightConfig(speed_m_s=17.0)).outcome is not Outcome.SUCCESS
 
 
-def test_that_the_plan_expert_plans_round_a_moving_sphere_where_it_will_be():
-    # A sphere of radius 1 m comes head-on along the centre line at 8 m/s, at the course
-    # altitude. Planned where it will be, it is dodged; planned where it is at the start (static
-    # obstacles only), the straight plan meets it.
-    oncoming = ConstantVelocitySpheres(np.array([[60.0, 0.0, -3.0]]), np.array([[-8.0, 0.0, 0.0]]), np.array([1.0]))
-    scene = Scene(kind="mixed", constant_velocity=oncoming)
+def test_that_the_plan_expert_plans_round_a_moving_sphere_where_it_will_be_when_it_gets_there():
+    # A straight flight on an empty course gives the plan expert's schedule: the first decision's
+    # clock (after the same take-off) and when it passes x = 30 m. A sphere of radius 1 m then
+    # crosses the centre line sideways at 6 m/s exactly then, at the course altitude. Planned
+    # with the clock of the flight, it is dodged. Planned with the spheres where they are at t = 0
+    # (dynamic=False: the crossing sphere is 6 m/s · t away), or with a clock 0.5 s off (3 m, three
+    # radii), the plan flies into it.
+    straight = fly(make_policy("plan"), Scene(kind="mixed"), FlightConfig(speed_m_s=17.0)).record
+    t_hit = float(np.interp(30.0, straight["x_m"], straight["t_s"]))
+    far = np.array([1e4, 1e4, 1e4])  # no folding back into the box
+    crossing = ConstantVelocitySpheres(np.array([[30.0, -6.0 * t_hit, -3.0]]), np.array([[0.0, 6.0, 0.0]]),
+                                       np.array([1.0]), box_min_ned_m=-far, box_max_ned_m=far)
+    scene = Scene(kind="mixed", constant_velocity=crossing)
+    assert fly(make_policy("straight"), scene, FlightConfig(speed_m_s=17.0)).outcome is Outcome.COLLISION
     moving = fly(make_policy("plan"), scene, FlightConfig(speed_m_s=17.0))
     assert moving.outcome is Outcome.SUCCESS, moving.message
     blind = fly(make_policy("plan", dynamic=False), scene, FlightConfig(speed_m_s=17.0))
     assert blind.outcome is Outcome.COLLISION
+
+    class LateClock(PlannedExpert):  # the plan made as if it were 0.5 s later than it is
+        def _make_plan(self, obs):
+            return super()._make_plan(dataclasses.replace(obs, t_s=obs.t_s + 0.5))
+
+    assert fly(LateClock(), scene, FlightConfig(speed_m_s=17.0)).outcome is Outcome.COLLISION
 
 
 def test_that_bad_plan_options_are_named():
