@@ -16,7 +16,7 @@ obstacle, the ground, the ceiling and the side walls, with:
   its chord by at most a·(dt/4)²/8 = 0.8 mm at 10 m/s²); moving spheres where they are at each
   instant when a start time ``t0_s`` is given (``None``: static obstacles only).
 The beam keeps, for every 0.4 m cell of the cross-section (y, altitude), its state with the
-most clearance so far (then the calmest), and fills up to ``beam`` states with one per cell of
+most clearance so far (up to 0.5 m above the required one), then the calmest, and fills up to ``beam`` states with one per cell of
 0.2 m in y and z and 1 m/s in vy and vz: a gap off the centre line stays in the beam until it
 is reached. A flight found is a proof that the course is passable for a point mass with these
 limits; none found with a wide beam says it is very likely not. A point mass turns at once,
@@ -106,7 +106,8 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
     on all its pieces; ``vertical=False`` keeps the start altitude; ``t0_s`` is the simulated
     time of the start (moving spheres are then checked where they will be; ``None``: ignored);
     ``model`` an :class:`ObstacleModel` of ``scene`` to reuse. Of the states that reach the goal
-    line the one with the most clearance (then the calmest) is traced back; when none does, the
+    line the one with the most clearance (then the least effort ∫ |a_y| + |a_z| dt, then the
+    calmest) is traced back; when none does, the
     best of the farthest step."""
     if model is None:
         model = ObstacleModel(scene, FeasibilityConfig(vehicle_radius_m=cfg.vehicle_radius_m))
@@ -120,7 +121,9 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
     vx, vy_start, vz_start = (float(v) for v in start.vel_ned_m_s)
     if len(vert) == 1:  # no vertical moves: the start altitude is kept
         vz_start = 0.0
-    states = np.array([[y_start, z_start, vy_start, vz_start, np.inf]])  # y, z (NED), vy, vz, least clearance
+    # y, z (NED), vy, vz, least clearance, effort (∫ |a_y| + |a_z| dt)
+    states = np.array([[y_start, z_start, vy_start, vz_start, np.inf, 0.0]])
+    cap = 0.5 + min_clearance_m  # clearance above this counts alike (and the check is exact up to it)
     dt = cfg.dt_s
     goal = scene.course.goal_x_m
     dynamic = t0_s is not None
@@ -132,7 +135,7 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
         vx1 = vx + min(max(cfg.speed_m_s - vx, -a_dt), a_dt)
         ax = (vx1 - vx) / dt
         n, k = len(states), len(controls)
-        y0, z0, vy0, vz0, clr = (np.repeat(states[:, i], k) for i in range(5))
+        y0, z0, vy0, vz0, clr, effort = (np.repeat(states[:, i], k) for i in range(6))
         ay, az = np.tile(controls[:, 0], n), np.tile(controls[:, 1], n)
         vz1 = vz0 + az * dt
         ok = (vz1 >= -cfg.vz_up_max_m_s) & (vz1 <= cfg.vz_down_max_m_s)
@@ -145,16 +148,17 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
         c = model.sampled_clearance(pos, times[None, :], dynamic=dynamic, pad_m=0.5 + min_clearance_m + cfg.vehicle_radius_m).min(axis=1)
         ok &= c > min_clearance_m
         clr = np.minimum(clr, c)
-        new = np.column_stack([pos[:, -1, 1], pos[:, -1, 2], vy0 + ay * dt, vz1, clr])
+        new = np.column_stack([pos[:, -1, 1], pos[:, -1, 2], vy0 + ay * dt, vz1, clr,
+                               effort + (np.abs(ay) + np.abs(az)) * dt])
         parent = np.arange(n * k)[ok] // k
         new = new[ok]
         if len(new) == 0:
             break
-        # most clearance first (capped: beyond 0.5 m all states are alike), then the calmest;
-        # every 0.4 m cell of (y, z) keeps its best state, so the beam covers the whole cross
+        # most clearance first (capped: beyond 0.5 m more than required all states are alike),
+        # then the calmest; every 0.4 m cell of (y, z) keeps its best state, so the beam covers the whole cross
         # section (a gap off the centre line survives until it is needed), then the rest of the
         # beam takes one state per 0.2 m / 1 m/s cell of (y, z, vy, vz)
-        order = np.lexsort((np.abs(new[:, 2]) + np.abs(new[:, 3]), -np.minimum(new[:, 4], 0.5)))
+        order = np.lexsort((np.abs(new[:, 2]) + np.abs(new[:, 3]), -np.minimum(new[:, 4], cap)))
         new, parent = new[order], parent[order]
         _, coarse = np.unique(_cell_keys(np.round(new[:, :2] / 0.4)), return_index=True)
         fine_cell = np.column_stack([np.round(new[:, :2] / 0.2), np.round(new[:, 2:4])])
@@ -167,10 +171,9 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
         t += dt
         steps.append((x, vx, states, parent[keep]))
     last = steps[-1][2]
-    # the clearances are exact up to 0.5 m above the required one (the check's pad): the most
-    # clearance up to there, then the calmest
-    cap = 0.5 + min_clearance_m
-    i = int(np.lexsort((np.abs(last[:, 2]) + np.abs(last[:, 3]), -np.minimum(last[:, 4], cap)))[0])
+    # the flight traced back: the most clearance, then the least effort (an empty course gives
+    # the straight line, not any clear one), then the calmest
+    i = int(np.lexsort((np.abs(last[:, 2]) + np.abs(last[:, 3]), last[:, 5], -np.minimum(last[:, 4], cap)))[0])
     least = float(min(last[i, 4], cap)) if len(steps) > 1 else math.nan
     rows = []
     for xs, vxs, st, par in reversed(steps):

@@ -44,7 +44,7 @@ __all__ = ["PlannedConfig", "PlannedExpert"]
 
 @dataclass(frozen=True)
 class PlannedConfig:
-    accel_m_s2: float = 10.0  # the plan's lateral acceleration limit (vertical: half)
+    accel_m_s2: float = 8.0  # the plan's lateral acceleration limit (vertical: half); README.md: 8 vs 10 vs 6
     forward_accel_m_s2: float = 10.0  # the plan's forward ramp to v_set
     clearance_m: float = 0.3  # the plan keeps this (halved, then 0, when no flight does)
     beam: int = 2000

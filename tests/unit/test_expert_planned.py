@@ -70,6 +70,9 @@ def test_that_a_search_starts_from_the_given_state_and_traces_back_one_flight():
     # faster than v_set at the start: slowed down at the same rate
     fast = plan(Scene(kind="static"), CeilingConfig(speed_m_s=9.0, beam=50), start=PlanStart((0.0, 0.0, -3.0), (11.0, 0, 0)))
     np.testing.assert_allclose(fast.vel_ned_m_s[:4, 0], [11.0, 10.0, 9.0, 9.0])
+    # an empty course: of all the clear flights, the one without manoeuvres
+    empty = plan(Scene(kind="static"), CeilingConfig(lateral_accel_m_s2=8.0, beam=2000))
+    assert empty.found and np.abs(empty.pos_ned_m[:, 1:] - [0.0, -3.0]).max() < 1e-9
     # without vertical moves the start altitude is kept, whatever the start's climb rate
     level = plan(Scene(kind="static"), CeilingConfig(beam=50), vertical=False, start=PlanStart((0.0, 0.0, -3.0), (0, 0, -1.0)))
     np.testing.assert_allclose(level.pos_ned_m[:, 2], -3.0)
