@@ -16,16 +16,15 @@ obstacle, the ground, the ceiling and the side walls, with:
   its chord by at most a·(dt/4)²/8 = 0.8 mm at 10 m/s²); moving spheres where they are at each
   instant when a start time ``t0_s`` is given (``None``: static obstacles only).
 The beam keeps, for every 0.4 m cell of the cross-section (y, altitude), its state with the
-most clearance so far (up to 0.5 m above the required one), then the calmest, and fills up to ``beam`` states with one per cell of
-0.2 m in y and z and 1 m/s in vy and vz: a gap off the centre line stays in the beam until it
-is reached. A flight found is a proof that the course is passable for a point mass with these
+most clearance so far (up to 0.5 m above the required one), then the calmest, and fills up to
+``beam`` states with one per cell of 0.2 m in y and z and 1 m/s in vy and vz: a gap off the
+centre line stays in the beam until it is reached. A flight found is a proof that the course is passable for a point mass with these
 limits; none found with a wide beam says it is very likely not. A point mass turns at once,
 where the SITL's vehicle needs about 0.2 s to tilt (policy/experts/README.md, the response
 model): as a ceiling, the answer is an upper bound.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,17 +68,10 @@ class Plan:
     t_s: np.ndarray  # (K,)
     pos_ned_m: np.ndarray  # (K, 3)
     vel_ned_m_s: np.ndarray  # (K, 3)
-    clearance_m: float  # its least clearance (obstacles, walls, ground, ceiling), capped at 0.5 m above
-    # the required one (the check is exact up to there); NaN when the search took no step
 
     @property
     def x_reached_m(self) -> float:
         return float(self.pos_ned_m[-1, 0])
-
-    def at_x(self, x_m: float) -> np.ndarray:
-        """Position (3,) where the plan passes ``x_m`` (linear between steps, clamped to its ends)."""
-        xs = self.pos_ned_m[:, 0]
-        return np.array([np.interp(x_m, xs, self.pos_ned_m[:, i]) for i in range(3)])
 
 
 def passable(scene, cfg: CeilingConfig = CeilingConfig()) -> tuple[bool, float]:
@@ -107,8 +99,7 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
     time of the start (moving spheres are then checked where they will be; ``None``: ignored);
     ``model`` an :class:`ObstacleModel` of ``scene`` to reuse. Of the states that reach the goal
     line the one with the most clearance (then the least effort ∫ |a_y| + |a_z| dt, then the
-    calmest) is traced back; when none does, the
-    best of the farthest step."""
+    calmest) is traced back; when none does, the best of the farthest step."""
     if model is None:
         model = ObstacleModel(scene, FeasibilityConfig(vehicle_radius_m=cfg.vehicle_radius_m))
     a = cfg.lateral_accel_m_s2
@@ -144,8 +135,8 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
         pos[:, :, 1] = y0[:, None] + vy0[:, None] * s + 0.5 * ay[:, None] * s * s
         pos[:, :, 2] = z0[:, None] + vz0[:, None] * s + 0.5 * az[:, None] * s * s
         times = (t0_s if dynamic else 0.0) + t + s
-        # exact up to the ranking's 0.5 m cap above the required clearance, which is all it needs
-        c = model.sampled_clearance(pos, times[None, :], dynamic=dynamic, pad_m=0.5 + min_clearance_m + cfg.vehicle_radius_m).min(axis=1)
+        # exact up to the ranking's cap, which is all it needs
+        c = model.sampled_clearance(pos, times[None, :], dynamic=dynamic, pad_m=cap + cfg.vehicle_radius_m).min(axis=1)
         ok &= c > min_clearance_m
         clr = np.minimum(clr, c)
         new = np.column_stack([pos[:, -1, 1], pos[:, -1, 2], vy0 + ay * dt, vz1, clr,
@@ -155,9 +146,9 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
         if len(new) == 0:
             break
         # most clearance first (capped: beyond 0.5 m more than required all states are alike),
-        # then the calmest; every 0.4 m cell of (y, z) keeps its best state, so the beam covers the whole cross
-        # section (a gap off the centre line survives until it is needed), then the rest of the
-        # beam takes one state per 0.2 m / 1 m/s cell of (y, z, vy, vz)
+        # then the calmest; every 0.4 m cell of (y, z) keeps its best state, so the beam covers
+        # the whole cross section (a gap off the centre line survives until it is needed), then
+        # the rest of the beam takes one state per 0.2 m / 1 m/s cell of (y, z, vy, vz)
         order = np.lexsort((np.abs(new[:, 2]) + np.abs(new[:, 3]), -np.minimum(new[:, 4], cap)))
         new, parent = new[order], parent[order]
         _, coarse = np.unique(_cell_keys(np.round(new[:, :2] / 0.4)), return_index=True)
@@ -174,7 +165,6 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
     # the flight traced back: the most clearance, then the least effort (an empty course gives
     # the straight line, not any clear one), then the calmest
     i = int(np.lexsort((np.abs(last[:, 2]) + np.abs(last[:, 3]), last[:, 5], -np.minimum(last[:, 4], cap)))[0])
-    least = float(min(last[i, 4], cap)) if len(steps) > 1 else math.nan
     rows = []
     for xs, vxs, st, par in reversed(steps):
         rows.append((xs, vxs, st[i]))
@@ -182,4 +172,4 @@ def plan(scene, cfg: CeilingConfig = CeilingConfig(), *, min_clearance_m: float 
     rows.reverse()
     pos = np.array([[xs, r[0], r[1]] for xs, _, r in rows])
     vel = np.array([[vxs, r[2], r[3]] for _, vxs, r in rows])
-    return Plan(x >= goal, np.arange(len(rows)) * dt, pos, vel, least)
+    return Plan(x >= goal, np.arange(len(rows)) * dt, pos, vel)

@@ -259,16 +259,14 @@ class ObstacleModel:
         pos = np.ascontiguousarray(pos_ned_m, dtype=np.float64)
         if pos.ndim != 3 or pos.shape[1] < 2 or pos.shape[2] != 3:
             raise ValueError(f"pos_ned_m must have shape (C, J+1 >= 2, 3), got {pos.shape}")
-        lx = np.ascontiguousarray(np.broadcast_to(np.asarray(t_s, dtype=np.float64), pos.shape[:2])) / self.cfg.dyn_dt_s
+        t = np.broadcast_to(np.asarray(t_s, dtype=np.float64), pos.shape[:2])
         dr = self.dr if dynamic else self.dr[:0]
-        lat = self._lat
         if len(dr):
-            if float(lx.min()) < 0:
-                raise ValueError(f"dynamic obstacles are predicted from t = 0 on, asked for t = {float(lx.min()) * self.cfg.dyn_dt_s} s")
-            lat = self.ensure_lattice(int(math.floor(float(lx.max()) + 1e-9)) + 2)
+            self.dynamic_lattice(float(t.min()), float(t.max()))  # the lattice rows these times need
         out = np.empty((pos.shape[0], pos.shape[1] - 1))
-        kernels.sampled_pieces(pos, lx, self.sx, self.sc, self.sr, self.sr_max, self.cx, self.cxy, self.cr, self.ch,
-                               self.cr_max, lat, dr, float(pad_m), self.cfg.vehicle_radius_m, self._bounds,
+        kernels.sampled_pieces(pos, np.ascontiguousarray(t / self.cfg.dyn_dt_s), self.sx, self.sc, self.sr, self.sr_max,
+                               self.cx, self.cxy, self.cr, self.ch, self.cr_max, self._lat, dr, float(pad_m),
+                               self.cfg.vehicle_radius_m, self._bounds,
                                self.cfg.include_bounds and self.course is not None, out)
         return out
 
@@ -391,25 +389,17 @@ class ObstacleModel:
         return best
 
     def _piece_clearance_compiled(self, p, v0, d, length, t_s, speed: float, samples: int | None) -> np.ndarray:
-        """:meth:`piece_clearance` through :func:`kernels.static_pieces` (+ :func:`kernels.dynamic_pieces`)."""
+        """:meth:`piece_clearance` through :func:`kernels.response_paths` and :meth:`sampled_clearance`."""
         cfg = self.cfg
         C, J = len(d), cfg.path_samples if samples is None else samples
         p = np.ascontiguousarray(np.broadcast_to(np.asarray(p, dtype=np.float64), (C, 3)))
         v0 = np.ascontiguousarray(np.broadcast_to(np.asarray(v0, dtype=np.float64), (C, 3)))
-        tau, pos, out = np.empty((C, J + 1)), np.empty((C, J + 1, 3)), np.empty((C, J))
-        use_bounds = cfg.include_bounds and self.course is not None
-        kernels.static_pieces(p, v0, np.ascontiguousarray(d, dtype=np.float64), np.asarray(length, dtype=np.float64),
-                              float(speed), cfg.response_delay_s, cfg.response_tau_s, cfg.response_accel_max_m_s2,
-                              cfg.response_vz_up_max_m_s, cfg.response_vz_down_max_m_s, cfg.path_model == "segment",
-                              self.sx, self.sc, self.sr, self.sr_max, self.cx, self.cxy, self.cr, self.ch, self.cr_max,
-                              _BROAD_PAD_M, cfg.vehicle_radius_m, self._bounds, use_bounds, tau, pos, out)
-        if len(self.dr):
-            t_abs = np.reshape(t_s, (-1, 1)) + tau
-            self.dynamic_lattice(float(t_abs.min()), float(t_abs.max()))  # the lattice rows these times need
-            dyn = np.full((C, J), np.inf)
-            kernels.dynamic_pieces(pos, np.ascontiguousarray(t_abs / cfg.dyn_dt_s), self._lat, self.dr, _BROAD_PAD_M, dyn)
-            out = np.minimum(out, dyn - cfg.vehicle_radius_m)
-        return out
+        tau, pos = np.empty((C, J + 1)), np.empty((C, J + 1, 3))
+        kernels.response_paths(p, v0, np.ascontiguousarray(d, dtype=np.float64), np.asarray(length, dtype=np.float64),
+                               float(speed), cfg.response_delay_s, cfg.response_tau_s, cfg.response_accel_max_m_s2,
+                               cfg.response_vz_up_max_m_s, cfg.response_vz_down_max_m_s, cfg.path_model == "segment",
+                               tau, pos)
+        return self.sampled_clearance(pos, np.reshape(t_s, (-1, 1)) + tau)
 
     def continuation_clearance(self, p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray,
                                t_s: float, speed_m_s: float, fan: np.ndarray, todo: np.ndarray) -> np.ndarray:

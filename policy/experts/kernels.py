@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["response_k", "static_pieces", "spheres_min", "cylinders_min", "dynamic_near", "dynamic_min",
+__all__ = ["response_k", "response_paths", "spheres_min", "cylinders_min", "dynamic_near", "dynamic_min",
            "dynamic_pieces", "sampled_pieces", "decide", "N_PARAMS"]
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
@@ -252,19 +252,12 @@ def _finish(pos: np.ndarray, vehicle_radius: float, bounds: np.ndarray, use_boun
 
 
 @njit(**_JIT)
-def static_pieces(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float,
-                  delay_s: float, tau_s: float, a_max: float, vz_up: float, vz_down: float, segment: bool,
-                  sx: np.ndarray, sc: np.ndarray, sr: np.ndarray, sr_max: float,
-                  cx: np.ndarray, cxy: np.ndarray, cr: np.ndarray, ch: np.ndarray, cr_max: float,
-                  pad: float, vehicle_radius: float, bounds: np.ndarray, use_bounds: bool,
-                  tau_out: np.ndarray, pos_out: np.ndarray, out: np.ndarray) -> None:
-    """The whole static check of :meth:`ObstacleModel.piece_clearance` in one pass: each
-    candidate's predicted path (:func:`_paths`), a broad phase (obstacles within ``pad`` of each
-    piece's box: exact below ``pad``), spheres and trunks, minus the vehicle radius, then the
-    course walls. Writes times (C, J+1), positions (C, J+1, 3) and piece clearances (C, J)."""
+def response_paths(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float,
+                   delay_s: float, tau_s: float, a_max: float, vz_up: float, vz_down: float, segment: bool,
+                   tau_out: np.ndarray, pos_out: np.ndarray) -> None:
+    """The candidates' predicted paths (:func:`_paths`) for :meth:`ObstacleModel.piece_clearance`,
+    which then checks them with :func:`sampled_pieces`."""
     _paths(p, v0, d, length, speed, delay_s, tau_s, a_max, vz_up, vz_down, segment, tau_out, pos_out)
-    _static_raw(pos_out, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, pad, out)
-    _finish(pos_out, vehicle_radius, bounds, use_bounds, out)
 
 
 @njit(**_JIT)
@@ -275,7 +268,8 @@ def sampled_pieces(pos: np.ndarray, lattice_x: np.ndarray, sx: np.ndarray, sc: n
     """Piece clearances (C, J) of given sampled paths ``pos`` (C, J+1, 3) at lattice steps
     ``lattice_x`` (C, J+1): static spheres and trunks, the moving spheres (``lat`` must hold
     the rows up to floor(max lattice_x) + 1), minus the vehicle radius, then the course walls.
-    The candidate check of :func:`decide` without its path model (policy.experts.ceiling)."""
+    The candidate check of :func:`decide` and :meth:`ObstacleModel.piece_clearance`, and the
+    step check of policy.experts.ceiling."""
     _static_raw(pos, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, pad, out)
     if len(dr):
         dynamic_pieces(pos, lattice_x, lat, dr, pad, out)
@@ -362,14 +356,13 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
     tau, pos, pu = np.empty((U, J + 1)), np.empty((U, J + 1, 3)), np.empty((U, J))
     _paths(pp, vv, du, cu, pspeed, prm[P_DELAY], prm[P_TAU], prm[P_AMAX], prm[P_VZ_UP], prm[P_VZ_DN],
            prm[P_SEGMENT] > 0, tau, pos)
-    _static_raw(pos, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, prm[P_PAD], pu)
+    lx = (t_s + tau) / prm[P_DYN_DT]
     if len(dr):
-        lx = (t_s + tau) / prm[P_DYN_DT]
         rows = int(math.floor(lx.max() + 1e-9)) + 2
         if lat.shape[0] < rows:
             return pu, length, length, -1, 0.0, 0, 0, rows
-        dynamic_pieces(pos, lx, lat, dr, prm[P_PAD], pu)
-    _finish(pos, prm[P_VR], bounds, prm[P_BOUNDS] > 0, pu)
+    sampled_pieces(pos, lx, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, lat, dr, prm[P_PAD], prm[P_VR], bounds,
+                   prm[P_BOUNDS] > 0, pu)
     pieces = np.empty((C, J))
     row = np.empty(C, dtype=np.int64)
     for u in range(U):

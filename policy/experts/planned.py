@@ -107,7 +107,7 @@ class PlannedExpert:
                              forward_accel_m_s2=c.forward_accel_m_s2, vz_up_max_m_s=c.vz_up_max_m_s,
                              vz_down_max_m_s=c.vz_down_max_m_s, beam=c.beam, dt_s=self.step_s)
         start = PlanStart(tuple(float(v) for v in obs.state.pos_ned_m), tuple(float(v) for v in obs.state.vel_ned_m_s))
-        t0 = obs.t_s if c.dynamic and getattr(self.scene, "has_dynamic", False) else None
+        t0 = obs.t_s if c.dynamic and len(self.model.dr) else None
         best = None
         for clearance in dict.fromkeys((c.clearance_m, c.clearance_m / 2, 0.0)):
             p = plan(self.scene, ccfg, min_clearance_m=clearance, vertical=c.vertical, start=start, t0_s=t0,
