@@ -28,7 +28,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["penalty", "path_obstacle_distance", "imitation_loss", "binned_imitation_loss", "W_VELOCITY", "W_PENALTY"]
+__all__ = ["penalty", "path_obstacle_distance", "heading_path_distance", "imitation_loss", "binned_imitation_loss", "W_VELOCITY", "W_PENALTY"]
 
 W_VELOCITY = 0.7
 W_PENALTY = 0.3
@@ -54,6 +54,15 @@ def path_obstacle_distance(unit_xy: Tensor, v_set_m_s: Tensor, obstacles: Tensor
     return d.min(dim=1).values
 
 
+def heading_path_distance(headings_rad: Tensor, v_set_m_s: Tensor, obstacles: Tensor, horizon_s: float = 1.0) -> Tensor:
+    """headings (K,) rad from the course axis, v_set (B,), obstacles (B,K_obs,5) -> (B, K): each
+    heading's straight path (:func:`path_obstacle_distance`) against each sample's obstacles."""
+    b, k = len(obstacles), len(headings_rad)
+    dirs = torch.stack([torch.cos(headings_rad), torch.sin(headings_rad)], dim=1).repeat(b, 1)  # (B·K, 2)
+    return path_obstacle_distance(dirs, v_set_m_s.repeat_interleave(k), obstacles.repeat_interleave(k, dim=0),
+                                  horizon_s).view(b, k)
+
+
 def imitation_loss(pred_unit_xy: Tensor, label_unit_xy: Tensor, v_set_m_s: Tensor, obstacles: Tensor,
                    horizon_s: float = 1.0, w_penalty: float = W_PENALTY) -> tuple[Tensor, Tensor, Tensor]:
     """Returns (total, velocity term, penalty term), each averaged over the batch; the total is
@@ -69,16 +78,13 @@ def binned_imitation_loss(logits: Tensor, decoded_unit_xy: Tensor, bin_angles_ra
     """logits (B,K) over headings ``bin_angles_rad`` (K,); decoded_unit_xy (B,2) the network's
     output. Returns (total, velocity MSE of the decoded direction, expected penalty), batch means;
     total = 0.7 × cross-entropy + ``w_penalty`` × expected penalty (module docstring)."""
-    b, k = logits.shape
     width = (bin_angles_rad[1] - bin_angles_rad[0]).abs()
     heading = torch.atan2(label_unit_xy[:, 1], label_unit_xy[:, 0]).clamp(bin_angles_rad[0], bin_angles_rad[-1])
     target = torch.softmax(-0.5 * ((bin_angles_rad.unsqueeze(0) - heading.unsqueeze(1)) / width) ** 2, dim=1)
     logp = torch.log_softmax(logits, dim=1)
     ce = -(target * logp).sum(dim=1).mean()
-    with torch.no_grad():  # each bin's straight path: (B·K, 2) directions against the sample's obstacles
-        dirs = torch.stack([torch.cos(bin_angles_rad), torch.sin(bin_angles_rad)], dim=1).repeat(b, 1)
-        d = path_obstacle_distance(dirs, v_set_m_s.repeat_interleave(k), obstacles.repeat_interleave(k, dim=0), horizon_s)
-        pen_k = penalty(d).view(b, k)
+    with torch.no_grad():  # each bin's straight path against the sample's obstacles
+        pen_k = penalty(heading_path_distance(bin_angles_rad, v_set_m_s, obstacles, horizon_s))  # (B, K)
     pen = (logp.exp() * pen_k).sum(dim=1).mean()
     vel = ((label_unit_xy - decoded_unit_xy) ** 2).sum(dim=1).mean()
     return W_VELOCITY * ce + w_penalty * pen, vel.detach(), pen

@@ -51,7 +51,7 @@ from torchvision.models import mobilenet_v3_small
 
 from policy.features import STATE_DIM
 
-__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "BACKBONES", "load_backbone_weights"]
+__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "BACKBONES", "make_backbone", "load_backbone_weights"]
 
 VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
 HEADS = ("regression", "bins")
@@ -163,7 +163,7 @@ class CrossAttention(nn.Module):
         return w @ v  # (B, T, d)
 
 
-def _backbone(name: str) -> nn.Module:
+def make_backbone(name: str) -> nn.Module:
     """(B,3,H,W) -> (B, BACKBONES[name], H/32, W/32)."""
     if name == "mobilenet_v3_small":
         return mobilenet_v3_small(weights=None).features
@@ -180,8 +180,8 @@ class StudentNet(nn.Module):
         self.cfg = cfg
         d = cfg.attn_dim
         c = cfg.backbone_channels
-        self.depth_backbone = _backbone(cfg.backbone) if cfg.uses_depth else None
-        self.event_backbone = _backbone(cfg.backbone) if cfg.uses_events else None
+        self.depth_backbone = make_backbone(cfg.backbone) if cfg.uses_depth else None
+        self.event_backbone = make_backbone(cfg.backbone) if cfg.uses_events else None
         self.depth2event = CrossAttention(c, d) if cfg.variant in ("fusion", "depth2event") else None
         self.event2depth = CrossAttention(c, d) if cfg.variant in ("fusion", "event2depth") else None
         self.single_proj = nn.Linear(c, d) if cfg.variant in ("depth_only", "event_only") else None

@@ -31,24 +31,21 @@ from torch import nn
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from policy.dataset import load_manifest, load_shards  # noqa: E402
-from policy.loss import path_obstacle_distance  # noqa: E402
-from policy.model import BACKBONES, StudentConfig, _backbone  # noqa: E402
+from policy.loss import heading_path_distance  # noqa: E402
+from policy.model import BACKBONES, StudentConfig, make_backbone  # noqa: E402
 from policy.train import split_by_scene  # noqa: E402
 
 
 def path_clearance_m(obstacles: np.ndarray, v_set_m_s: np.ndarray, headings_rad: torch.Tensor,
                      horizon_s: float) -> np.ndarray:
     """(N, K) clearance of each heading's straight path over ``horizon_s`` (policy.loss)."""
-    o, v = torch.from_numpy(obstacles), torch.from_numpy(v_set_m_s)
-    n, k = len(o), len(headings_rad)
-    dirs = torch.stack([torch.cos(headings_rad), torch.sin(headings_rad)], 1).repeat(n, 1)
-    return path_obstacle_distance(dirs, v.repeat_interleave(k), o.repeat_interleave(k, 0), horizon_s).view(n, k).numpy()
+    return heading_path_distance(headings_rad, torch.from_numpy(v_set_m_s), torch.from_numpy(obstacles), horizon_s).numpy()
 
 
 class Probe(nn.Module):
     def __init__(self, size_px: int, n_out: int) -> None:
         super().__init__()
-        self.features = _backbone("small_cnn")  # (B, 3, S, S) -> (B, 64, S/32, S/32)
+        self.features = make_backbone("small_cnn")  # (B, 3, S, S) -> (B, 64, S/32, S/32)
         self.head = nn.Sequential(nn.Flatten(), nn.Linear(BACKBONES["small_cnn"] * (size_px // 32) ** 2, 128),
                                   nn.ReLU(), nn.Linear(128, n_out))
 

@@ -191,9 +191,9 @@ def response_k(s: float, e0: float, tau_s: float, a_max: float) -> float:
 
 
 @njit(**_JIT)
-def _paths(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float, delay_s: float,
-           tau_s: float, a_max: float, vz_up: float, vz_down: float, segment: bool, tau_out: np.ndarray,
-           pos_out: np.ndarray) -> None:
+def response_paths(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float, delay_s: float,
+                   tau_s: float, a_max: float, vz_up: float, vz_down: float, segment: bool, tau_out: np.ndarray,
+                   pos_out: np.ndarray) -> None:
     """Each candidate's predicted path: times (C, J+1) and positions (C, J+1, 3) from starts
     ``p`` and velocities ``v0`` (C, 3) along unit ``d`` over ``length``: the chord when
     ``segment``, else the delayed, acceleration-limited first-order velocity response toward
@@ -249,15 +249,6 @@ def _finish(pos: np.ndarray, vehicle_radius: float, bounds: np.ndarray, use_boun
                     m = min(min(y - bounds[0], bounds[1] - y), min(alt - bounds[2], bounds[3] - alt)) - vehicle_radius
                     v = min(v, m)
             out[c, j] = v
-
-
-@njit(**_JIT)
-def response_paths(p: np.ndarray, v0: np.ndarray, d: np.ndarray, length: np.ndarray, speed: float,
-                   delay_s: float, tau_s: float, a_max: float, vz_up: float, vz_down: float, segment: bool,
-                   tau_out: np.ndarray, pos_out: np.ndarray) -> None:
-    """The candidates' predicted paths (:func:`_paths`) for :meth:`ObstacleModel.piece_clearance`,
-    which then checks them with :func:`sampled_pieces`."""
-    _paths(p, v0, d, length, speed, delay_s, tau_s, a_max, vz_up, vz_down, segment, tau_out, pos_out)
 
 
 @njit(**_JIT)
@@ -354,7 +345,7 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
     for u in range(U):
         pp[u], vv[u], du[u], cu[u] = p, v0, d[uniq[u]], check[uniq[u]]
     tau, pos, pu = np.empty((U, J + 1)), np.empty((U, J + 1, 3)), np.empty((U, J))
-    _paths(pp, vv, du, cu, pspeed, prm[P_DELAY], prm[P_TAU], prm[P_AMAX], prm[P_VZ_UP], prm[P_VZ_DN],
+    response_paths(pp, vv, du, cu, pspeed, prm[P_DELAY], prm[P_TAU], prm[P_AMAX], prm[P_VZ_UP], prm[P_VZ_DN],
            prm[P_SEGMENT] > 0, tau, pos)
     lx = (t_s + tau) / prm[P_DYN_DT]
     if len(dr):
