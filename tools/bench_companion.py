@@ -17,6 +17,9 @@
    states, the record's ``wall_s``); ``rtf_end_to_end`` also counts process start-up, take-off
    and writing the flight folder. The runs are the same flight: ``lockstep_spread_m`` is the
    largest distance between their positions at the same simulated instant (0 when deterministic).
+4. The chain's floor on this machine (``tools/latency_floor.py``, after the flights, with the
+   machine otherwise idle): two Zenoh hops, one frame render and one policy call, each alone
+   and paced at 30 Hz; their sum is the least a frame can take here, printed beside the p50.
 Peer for reference (their report, not run here): gym-pybullet-drones 10.8x with 64x48 vision,
 without events or a learned policy. Last line: one JSON object.
 """
@@ -38,6 +41,8 @@ _bootstrap.ensure_venv()
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from latency_floor import measure as measure_floor  # noqa: E402
+from latency_floor import print_table as print_floor  # noqa: E402
 from stack import FlightWatch, Stack  # noqa: E402
 
 from sitl.commander import NavState  # noqa: E402
@@ -179,9 +184,13 @@ def main() -> int:
     ap.add_argument("--lockstep-runs", type=int, default=3, help="lockstep flights; the median real-time factor is reported")
     ap.add_argument("--keep", type=Path, default=None, help="keep the runs' files (latency.csv, logs, lockstep flight) in this folder")
     ap.add_argument("--render-threads", type=int, default=0, help="perception's sub-frame render threads (0: auto, 2 in lockstep, else 1)")
+    ap.add_argument("--floor-samples", type=int, default=300,
+                    help="calls per figure of the chain's floor (tools/latency_floor.py); 0: skip it")
     a = ap.parse_args()
     if a.lockstep_runs < 1:
         ap.error("--lockstep-runs must be >= 1")
+    if 0 < a.floor_samples < 10:
+        ap.error("--floor-samples must be 0 or >= 10")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d) if a.keep is None else a.keep
         tmp.mkdir(parents=True, exist_ok=True)
@@ -194,6 +203,7 @@ def main() -> int:
         rtf["all"] = [round(x["rtf_offboard"], 3) for x in runs]
         spread = lockstep_spread_m([x["record"] for x in runs])
         outcomes = sorted({x["outcome"] for x in runs})
+    floor = measure_floor(a.model, a.scene, a.floor_samples, port=17499) if a.floor_samples else None
     print(f"{'measure':48s} {'value':>12s}   target")
     print(f"real-time flights: {rt['flights']} of {a.scene} at {a.speed_mps:g} m/s, outcomes {rt['outcome']}; "
           f"{rt['n_setpoints']} frames flown in OFFBOARD until then ({rt['n_setpoints_all']} in all)")
@@ -207,14 +217,23 @@ def main() -> int:
           f"   (median of {rtf['all']}; {rtf['offboard_sim_s']:.1f} s simulated each)")
     print(f"{'  end to end (start-up, take-off, plots incl.)':48s} {rtf['rtf_end_to_end']:10.2f} x    ({rtf['wall_s']:.1f} s wall)")
     print(f"{'lockstep runs: largest position difference':48s} {spread:10.3g} m    (same instant; outcomes {', '.join(outcomes)})")
+    if floor is not None:
+        print("the chain's stages alone on this machine, paced at 30 Hz (tools/latency_floor.py):")
+        print_floor(floor)
+        print(f"  {'  measured chain p50 (above) - floor':47s} {rt['latency_p50_ms'] - floor['chain_floor_p50_ms']:6.2f} ms"
+              "   (MAVLink, the loops' waits, sharing 2 cores)")
     print("peer (its report, not run here): gym-pybullet-drones 10.8x with 64x48 vision, no events, no learned policy")
+    extra = {} if floor is None else {
+        "floor_p50_ms": round(floor["chain_floor_p50_ms"], 3), "zenoh_hop_p50_ms": round(floor["zenoh_hop"]["p50_ms"], 3),
+        "onnx_paced_p50_ms": round(floor["onnx"]["paced"]["p50_ms"], 3),
+        "render_paced_p50_ms": round(floor["render"]["paced"]["p50_ms"], 3)}
     print(json.dumps({"latency_p50_ms": round(rt["latency_p50_ms"], 3), "latency_p99_ms": round(rt["latency_p99_ms"], 3),
                       "companion_rss_mb": round(rt["companion_rss_mb"], 1), "rtf_full_stack": round(rtf["rtf_offboard"], 3),
                       "rtf_end_to_end": round(rtf["rtf_end_to_end"], 3),
                       "decision_cpu_ms": round(rt["decision_cpu_ms"], 3), "lockstep_spread_m": spread,
                       "latency_all_p50_ms": round(rt["latency_all_p50_ms"], 3),
                       "latency_all_p99_ms": round(rt["latency_all_p99_ms"], 3), "frames_offboard": rt["n_setpoints"],
-                      "realtime_flights": rt["flights"]}))
+                      "realtime_flights": rt["flights"], **extra}))
     return 0
 
 

@@ -1,0 +1,214 @@
+#!/usr/bin/env python3
+"""The floor of the frame-to-setpoint chain on this machine, stage by stage (session 13).
+
+``tools/bench companion`` measures the whole chain: the SITL's state -> Zenoh -> perception
+renders the control instant's frame -> Zenoh -> the companion's policy -> MAVLink -> the SITL.
+This measures the stages that no code of ours can make shorter, each alone, on the same
+inputs, paced at the control rate as in flight and back to back for comparison:
+
+1. ``zenoh_hop``: one Zenoh put of a frame-sized payload from one process to a subscriber
+   callback in another, over loopback TCP with the stack's own config (``sitl.bus.zenoh_config``),
+   ``CLOCK_MONOTONIC`` (system-wide) at the put and at the callback. The chain has two hops.
+2. ``onnx``: ``policy.runtime.OnnxPolicyRuntime.predict`` on one thread, batch 1.
+3. ``render``: one depth + grayscale frame of the native camera (``perception.render``) at a
+   course pose, into a kept buffer, as the sensor head renders the control instant's frame.
+
+Paced (one call per 1/30 s, idle between, as in flight) is the figure that applies to the
+chain; on this 2-core VM it is about twice the back-to-back one for the network and the render
+(session 13: the same slow-down with a busy-wait instead of the sleep, so it is not the CPU's
+idle state; with int8 weights too, so not the weights' cache footprint alone). Summed, one
+render + one inference + two hops is the least a frame can take here before its setpoint's
+MAVLink packet; the benchmark prints that sum beside the chain's measured p50.
+
+Run alone: ``.venv/bin/python tools/latency_floor.py`` (last line: one JSON object).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _bootstrap  # noqa: E402
+
+_bootstrap.ensure_venv()
+
+import numpy as np  # noqa: E402
+
+ROOT = _bootstrap.ROOT
+RATE_HZ = 30.0
+ZENOH_KEY = "fusionfly/latency_floor/hop"
+
+
+def _percentiles(spans_s: list[float]) -> dict[str, float]:
+    a = 1e3 * np.asarray(spans_s, dtype=np.float64)
+    return {"p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)), "n": int(len(a))}
+
+
+def timed(call, n: int, period_s: float) -> dict[str, float]:
+    """p50/p99 wall time of ``call()`` over ``n`` calls, one per ``period_s`` (0: back to back)."""
+    spans = []
+    next_s = time.perf_counter()
+    for _ in range(n):
+        if period_s > 0:
+            next_s += period_s
+            time.sleep(max(0.0, next_s - time.perf_counter()))
+        t0 = time.perf_counter()
+        call()
+        spans.append(time.perf_counter() - t0)
+    return _percentiles(spans)
+
+
+def onnx_floor(model: Path, n: int) -> dict[str, dict[str, float]]:
+    from policy.runtime import OnnxPolicyRuntime
+
+    rt = OnnxPolicyRuntime(model)
+    rng = np.random.default_rng(0)
+    s = rt.image_size_px
+    depth = rng.random((3, s, s), dtype=np.float32)
+    bem = (rng.random((3, s, s)) < 0.1).astype(np.float32)
+    state = rng.random(rt.state_dim, dtype=np.float32)
+    for _ in range(20):  # warm-up: first calls allocate
+        rt.predict(depth, bem, state)
+    return {"back_to_back": timed(lambda: rt.predict(depth, bem, state), n, 0.0),
+            "paced": timed(lambda: rt.predict(depth, bem, state), n, 1.0 / RATE_HZ)}
+
+
+def render_floor(scene_spec: str, n: int) -> dict[str, dict[str, float]]:
+    from perception.render import Renderer
+    from sitl.world import scene_from_spec
+
+    scene = scene_from_spec(scene_spec)
+    r = Renderer()
+    out = r.new_frame()
+    pose = {"k": 0}
+
+    def one() -> None:  # along the course line at 5 m/s per frame period, 2 m up, level
+        pose["k"] += 1
+        r.render(scene, (2.0 + 5.0 * (pose["k"] % 300) / RATE_HZ, 0.0, -2.0), (1.0, 0.0, 0.0, 0.0), 0.0, out=out)
+
+    for _ in range(10):
+        one()
+    return {"back_to_back": timed(one, n, 0.0), "paced": timed(one, n, 1.0 / RATE_HZ)}
+
+
+def _zenoh_sub(port: int, n: int, timeout_s: float) -> int:
+    """Child: listen on ``port``, take ``n`` samples (or until ``timeout_s``), print the spans as JSON."""
+    import threading
+
+    import zenoh
+
+    from sitl.bus import zenoh_config
+
+    spans: list[float] = []
+    done = threading.Event()
+
+    def on_sample(sample) -> None:
+        t_put = struct.unpack_from("<d", sample.payload.to_bytes())[0]
+        spans.append(time.clock_gettime(time.CLOCK_MONOTONIC) - t_put)
+        if len(spans) >= n:
+            done.set()
+
+    session = zenoh.open(zenoh_config(listen=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        sub = session.declare_subscriber(ZENOH_KEY, on_sample)
+        print("ready", flush=True)
+        done.wait(timeout_s)
+        sub.undeclare()
+    finally:
+        session.close()
+    print(json.dumps(spans), flush=True)
+    return 0
+
+
+def zenoh_floor(port: int, n: int, payload_bytes: int) -> dict[str, float]:
+    """One-way hop, paced at the control rate, ``payload_bytes`` like a 96-px frame (the
+    first ``warm`` samples, while the peers finish meeting, are left out)."""
+    import zenoh
+
+    from sitl.bus import zenoh_config
+
+    warm = 20
+    child = subprocess.Popen([sys.executable, __file__, "--zenoh-sub", str(port), str(n + warm)],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        if child.stdout.readline().strip() != "ready":
+            raise RuntimeError("the Zenoh subscriber process did not start")
+        session = zenoh.open(zenoh_config(connect=(f"tcp/127.0.0.1:{port}",)))
+        try:
+            pub = session.declare_publisher(ZENOH_KEY, congestion_control=zenoh.CongestionControl.DROP)
+            time.sleep(1.0)  # the peers meet
+            pad = bytes(max(0, payload_bytes - 8))
+            next_s = time.perf_counter()
+            for _ in range(n + warm):
+                next_s += 1.0 / RATE_HZ
+                time.sleep(max(0.0, next_s - time.perf_counter()))
+                pub.put(struct.pack("<d", time.clock_gettime(time.CLOCK_MONOTONIC)) + pad)
+            out, _ = child.communicate(timeout=30)
+        finally:
+            session.close()
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    spans = json.loads(out.strip().splitlines()[-1])[warm:]
+    if not spans:
+        raise RuntimeError("no Zenoh sample reached the subscriber process")
+    return _percentiles(spans)
+
+
+def frame_payload_bytes(size_px: int) -> int:
+    """Bytes of one encoded perception frame of ``size_px`` (perception.msgs: the header,
+    float16 depth, the BEM packed 8 pixels a byte)."""
+    from perception.msgs import FRAME_HEADER
+
+    return FRAME_HEADER.size + 2 * size_px * size_px + (size_px * size_px + 7) // 8
+
+
+def measure(model: Path, scene: str, n: int, port: int) -> dict:
+    """Every figure of the module docstring, and their sum (``chain_floor_p50_ms``)."""
+    from policy.runtime import OnnxPolicyRuntime
+
+    payload = frame_payload_bytes(OnnxPolicyRuntime(model).image_size_px)
+    hop = zenoh_floor(port, n, payload)
+    onnx = onnx_floor(model, n)
+    render = render_floor(scene, n)
+    chain = 2 * hop["p50_ms"] + onnx["paced"]["p50_ms"] + render["paced"]["p50_ms"]
+    return {"zenoh_hop": hop, "onnx": onnx, "render": render, "chain_floor_p50_ms": chain, "payload_bytes": payload}
+
+
+def print_table(f: dict) -> None:
+    hop, onnx, render = f["zenoh_hop"], f["onnx"], f["render"]
+    print(f"  Zenoh hop, {f['payload_bytes']} B, paced, p50 / p99          {hop['p50_ms']:6.2f} / {hop['p99_ms']:.2f} ms")
+    for name, d in (("ONNX policy", onnx), ("render one frame", render)):
+        print(f"  {name + ', paced (back to back), p50':47s} {d['paced']['p50_ms']:6.2f} ms ({d['back_to_back']['p50_ms']:.2f})"
+              f"   p99 {d['paced']['p99_ms']:.2f} ms")
+    print(f"  {'floor: 2 hops + render + policy, p50':47s} {f['chain_floor_p50_ms']:6.2f} ms")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", type=Path, default=ROOT / "models" / "student_fusion.onnx")
+    ap.add_argument("--scene", default="static:2000001")
+    ap.add_argument("--samples", type=int, default=300, help="calls (and Zenoh samples) per figure")
+    ap.add_argument("--port", type=int, default=17499, help="loopback TCP port of the Zenoh hop")
+    ap.add_argument("--zenoh-sub", nargs=2, type=int, metavar=("PORT", "N"), help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.zenoh_sub:
+        return _zenoh_sub(a.zenoh_sub[0], a.zenoh_sub[1], timeout_s=120.0)
+    if a.samples < 10:
+        ap.error("--samples must be >= 10")
+    if not a.model.is_file():
+        ap.error(f"model file not found: {a.model}")
+    f = measure(a.model, a.scene, a.samples, a.port)
+    print_table(f)
+    print(json.dumps(f))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
