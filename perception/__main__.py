@@ -87,9 +87,11 @@ class PerceptionConfig:
     scene_timeout_s: float = 30.0
     scene_retry_s: float = 0.5
     max_windows: int = 0  # stop after this many published frames (tests); 0 = run until a signal
-    # sub-frame render threads (SensorHeadConfig.render_threads); the frames are the same for any
-    # count. 0 = auto: 2 in lockstep, where the SITL and the companion wait for the frame and the
-    # second core is idle (tools/bench companion, OFFBOARD part: 2.06-2.19x vs 1.47x with one); 1
+    # sub-frame render threads, this process's own included (SensorHeadConfig.render_threads);
+    # the frames are the same for any count. 0 = auto: 2 in lockstep, where the SITL and the
+    # companion wait for the frame and the second core is idle (tools/bench companion, OFFBOARD
+    # part: 2.06-2.19x vs 1.47x with one, session 8, when 2 meant two pool threads; session 13:
+    # one pool thread and this one, 9.5 against 10.5 ms for a 9-sub-frame window alone, dev); 1
     # when free-running, where they share the two cores with it: the real-time p99 latency
     # varied from run to run (24-68 ms) with either count, so no gain was shown there
     render_threads: int = 0

@@ -88,8 +88,9 @@ class Renderer:
         self._yr = (np.arange(camera.height_px) + 0.5 - camera.cy_px) / camera.fy_px
         self._xr32 = self._xr.astype(F)
         self._tex = texture_params(texture, camera.depth_max_m)
-        self._zbuf = np.empty(camera.width_px * camera.height_px, F)  # scratch, guarded by _zlock
-        self._zlock = threading.Lock()
+        # scratch z-buffer, one per thread that renders (a sensor head's render threads each keep
+        # theirs: session 13, a fresh 300 kB buffer per frame was new pages every time)
+        self._scratch = threading.local()
 
     def new_frame(self) -> RenderedFrame:
         """Empty output buffers for ``render*(…, out=)``."""
@@ -128,18 +129,14 @@ class Renderer:
         centers = np.ascontiguousarray(snap.sphere_centers_ned_m, dtype=np.float64).reshape(-1, 3)
         c_cam = (centers - o) @ r_nc
         n_obj = len(snap.sphere_radii_m) + len(snap.cylinder_radii_m)
-        # The kept scratch z-buffer, unless another thread is rendering with it (then a fresh one).
-        mine = self._zlock.acquire(blocking=False)
-        zbuf = self._zbuf if mine else np.empty(cam.width_px * cam.height_px, F)
-        try:
-            render_frame(r_nc, o, c_cam, centers, _f64(snap.sphere_radii_m),
-                         np.ascontiguousarray(snap.cylinder_centers_xy_m, dtype=np.float64).reshape(-1, 2),
-                         _f64(snap.cylinder_radii_m), _f64(snap.cylinder_heights_m), self._bases(n_obj), self._tex,
-                         cam.fx_px, cam.cx_px, cam.cy_px, cam.depth_min_m, cam.depth_max_m, self._xr, self._yr,
-                         self._xr32, self._inv_norm, zbuf, out.depth_m, out.gray, out.object_id)
-        finally:
-            if mine:
-                self._zlock.release()
+        zbuf = getattr(self._scratch, "zbuf", None)
+        if zbuf is None:
+            zbuf = self._scratch.zbuf = np.empty(cam.width_px * cam.height_px, F)
+        render_frame(r_nc, o, c_cam, centers, _f64(snap.sphere_radii_m),
+                     np.ascontiguousarray(snap.cylinder_centers_xy_m, dtype=np.float64).reshape(-1, 2),
+                     _f64(snap.cylinder_radii_m), _f64(snap.cylinder_heights_m), self._bases(n_obj), self._tex,
+                     cam.fx_px, cam.cx_px, cam.cy_px, cam.depth_min_m, cam.depth_max_m, self._xr, self._yr,
+                     self._xr32, self._inv_norm, zbuf, out.depth_m, out.gray, out.object_id)
         return out
 
     def _render_numpy(self, snap: ObstacleSnapshot, pose: CameraPose) -> RenderedFrame:

@@ -9,9 +9,10 @@ control instant itself) with the BEM of the window ``(t_a, t_b]``. ``n`` comes f
 the events are only counted (no event list is built), which is the fast path; ask for
 ``keep_events=True`` to get them.
 
-Buffers: the intermediate sub-frames are rendered into one scratch frame owned by the head;
-the last one (the control instant) into fresh arrays, so a :class:`SensorOutput` stays valid
-after the next window.
+Buffers: the intermediate sub-frames are rendered into one scratch frame owned by the head
+(with render threads, also into a small ring of kept frames, one per frame in flight); the last
+one (the control instant) into fresh arrays, so a :class:`SensorOutput` stays valid after the
+next window.
 
 Default sub-frame spacing: adaptive, at most 3 px of image motion between rendered frames
 (``SubframeConfig.max_px_per_subframe``). Measured by ``tools/bench perception`` against
@@ -51,9 +52,13 @@ class SensorHeadConfig:
     texture: TextureConfig = field(default_factory=TextureConfig)
     network_size_px: int = NETWORK_SIZE_PX
     max_obstacle_speed_m_s: float = 0.0  # added to the flow bound for dynamic scenes
-    # threads rendering a span's sub-frames ahead of the event model (the render kernels release
-    # the GIL; events stay in order on the calling thread, so the output is the same for any
-    # count, tested). 1: render in the calling thread.
+    # threads rendering a span's sub-frames, the calling thread included (the render kernels
+    # release the GIL; events stay in order on the calling thread, so the output is the same
+    # for any count, tested). 1: render in the calling thread only. n > 1: n − 1 pool threads
+    # render ahead and the calling thread renders every (n + 1)-th sub-frame besides feeding
+    # the event model. Why (session 13): before, n pool threads rendered every sub-frame while
+    # the calling thread only fed events and waited, three busy threads on two cores; a
+    # 9-sub-frame lockstep window took 10.5 ms with 2 pool threads against 12.9 ms with none.
     render_threads: int = 1
 
     def __post_init__(self) -> None:
@@ -94,7 +99,11 @@ class SensorHead:
         self._flow_version = -1  # the depth version _flow_cache was computed on
         self._flow_cache: dict[int, float] = {}
         self._pending_events: list[np.ndarray] = []
-        self._pool = ThreadPoolExecutor(cfg.render_threads, thread_name_prefix="render") if cfg.render_threads > 1 else None
+        self._pool = (ThreadPoolExecutor(cfg.render_threads - 1, thread_name_prefix="render")
+                      if cfg.render_threads > 1 else None)
+        # the pool's frames render into kept buffers (a fresh 320×240 frame per sub-frame is
+        # ~0.9 MB of new pages each time): 2 in flight per pool thread, plus the one consumed
+        self._ring = [self.renderer.new_frame() for _ in range(2 * (cfg.render_threads - 1) + 1)] if self._pool else []
 
     def close(self) -> None:
         """Stop the render threads (if any)."""
@@ -181,22 +190,45 @@ class SensorHead:
         return frame
 
     def _render_in_order(self, scene: Scene, poses: list, final_fresh: bool):
-        """The span's frames in time order. One thread: rendered here into the scratch buffer
-        (the last into a fresh one when it is the window's). Several: up to 2 × threads frames
-        in flight on the pool, each in its own buffer, consumed in order by the event model."""
-        if self._pool is None or len(poses) == 1:
+        """The span's frames in time order. Here: rendered into the scratch buffer (the last
+        into a fresh one when it is the window's). With a pool (``render_threads`` > 1), the
+        pool renders all but every (render_threads + 1)-th frame, up to 2 per pool thread ahead,
+        each into its own buffer, and this thread renders those while the event model consumes
+        the frames in order (the share that keeps both busy when an event step costs about a
+        third of a render, as at 320×240)."""
+        n = len(poses)
+        if self._pool is None or n == 1:
             for i, (pos, q, t_us) in enumerate(poses, 1):
-                fresh = final_fresh and i == len(poses)
+                fresh = final_fresh and i == n
                 yield self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if fresh else self._scratch)
             return
-        ahead = 2 * self.cfg.render_threads
+        every = self.cfg.render_threads + 1
+        mine = [i % every == every - 1 for i in range(n)]
+        queued = deque(i for i in range(n) if not mine[i])
+        ahead = 2 * (self.cfg.render_threads - 1)
         futures: deque = deque()
-        for pos, q, t_us in poses:
-            futures.append(self._pool.submit(self.renderer.render, scene, pos, q, t_us * 1e-6))
-            if len(futures) >= ahead:
-                yield futures.popleft().result()
-        while futures:
-            yield futures.popleft().result()
+        ring = self._ring  # ahead + 1 kept buffers: a pool frame's is reused only after it was consumed
+        submitted = [0]
+
+        def top_up() -> None:
+            while queued and len(futures) < ahead:
+                i = queued.popleft()
+                pos, q, t_us = poses[i]
+                out = None if final_fresh and i == n - 1 else ring[submitted[0] % len(ring)]
+                submitted[0] += 1
+                futures.append((i, self._pool.submit(self.renderer.render, scene, pos, q, t_us * 1e-6, out)))
+
+        for i, (pos, q, t_us) in enumerate(poses):
+            top_up()
+            if mine[i]:
+                fresh = final_fresh and i == n - 1
+                yield self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if fresh else self._scratch)
+            else:
+                j, future = futures.popleft()
+                assert j == i
+                frame = future.result()
+                top_up()  # the pool keeps rendering while the event model takes this frame
+                yield frame
 
     def advance(self, scene: Scene, state: VehicleState, *, keep_events: bool = False,
                 n_subframes: int | None = None) -> int:

@@ -236,7 +236,7 @@ def test_that_render_threads_give_the_same_frames_and_events_as_one_thread():
                             q_frd_to_ned=q, rates_frd_rad_s=(0, 0, 0))
 
     outs = []
-    for threads in (1, 3):
+    for threads in (1, 2, 3):
         head = SensorHead(SensorHeadConfig(camera=CameraConfig(96, 72), render_threads=threads))
         head.reset(scene, state(0, q0))
         seq = [head.window(scene, state(33_333, q1), keep_events=True, n_subframes=11)]
@@ -245,10 +245,11 @@ def test_that_render_threads_give_the_same_frames_and_events_as_one_thread():
         seq.append(head.window(scene, state(100_000, q1), keep_events=True, n_subframes=1))
         head.close()
         outs.append(seq)
-    for a, b in zip(*outs):
-        assert a.n_subframes == b.n_subframes
-        for name in ("bem", "net_depth", "net_bem", "gray", "depth_m", "events"):
-            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    for other in outs[1:]:
+        for a, b in zip(outs[0], other):
+            assert a.n_subframes == b.n_subframes
+            for name in ("bem", "net_depth", "net_bem", "gray", "depth_m", "events"):
+                assert np.array_equal(getattr(a, name), getattr(b, name)), name
     assert outs[0][0].n_subframes == 11 and outs[0][1].n_subframes >= 6 and outs[0][0].bem.any()
     with pytest.raises(ValueError, match="render_threads"):
         SensorHeadConfig(render_threads=0)
