@@ -71,19 +71,24 @@ def _sphere_span(zbuf, ids, row, lo, hi, xr32, xm, a_, dm, bm, xc, cc, oid, behi
     ``cc / (b + √D)``, ``D = a·(x − x_m)² + D_m``, ``b = b_m + (x − x_m)·x_c``. Branch-free z-test
     (selects), so LLVM vectorises it."""
     inf = np.float32(np.inf)
-    for u in range(lo, hi):
-        p = row + u
-        dx = xr32[u] - xm
+    if hi <= lo:
+        return
+    # Views indexed from 0. Why (session 13): numba wraps negative indices, and with an index
+    # it cannot prove non-negative (row + u) LLVM left this loop scalar; the whole frame now
+    # renders in about 0.55 ms instead of 0.85 (320×240, a DodgeDrone static scene, dev).
+    zs, js, xs = zbuf[row + lo:row + hi], ids[row + lo:row + hi], xr32[lo:hi]
+    for k in range(hi - lo):
+        dx = xs[k] - xm
         d = max(a_ * dx * dx + dm, np.float32(0.0))
         b = bm + dx * xc
         t = cc / (b + np.sqrt(d))
         if behind:
             t = t if b > 0 else inf
-        zb = zbuf[p]
-        idp = ids[p]
+        zb = zs[k]
+        idp = js[k]
         take = (t < zb) | ((t == zb) & (idp < 0))
-        zbuf[p] = t if take else zb
-        ids[p] = oid if take else idp
+        zs[k] = t if take else zb
+        js[k] = oid if take else idp
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -222,13 +227,21 @@ def _cylinders(zbuf, ids, cxy, rs, hs, id0, o, rnc, fx, cx, cy, w, h, depth_max,
                 hi = min(int(math.floor((xm + half) * fx + cx - 0.5)) + 1, u1)
                 bm = b0 + xm * b1
                 dzm = d0z + xm * e1z
+                if hi <= lo:
+                    continue
                 row = v * w
-                for u in range(lo, hi):
-                    dx = xr[u] - xm
+                # branch-free over views indexed from 0, so that it vectorises (_sphere_span)
+                zs, js, xs = zbuf[row + lo:row + hi], ids[row + lo:row + hi], xr[lo:hi]
+                for k in range(hi - lo):
+                    dx = xs[k] - xm
                     d = qa * dx * dx + dm
                     t = cc / (math.sqrt(max(d, 0.0)) - (bm + dx * b1))
-                    if t > 0 and alt0 - t * (dzm + dx * e1z) <= hgt:
-                        _put(zbuf, ids, row + u, t, oid)
+                    t32 = np.float32(t)
+                    zb, idp = zs[k], js[k]
+                    take = ((t > 0) & (alt0 - t * (dzm + dx * e1z) <= hgt)
+                            & ((t32 < zb) | ((t32 == zb) & (idp < 0))))
+                    zs[k] = t32 if take else zb
+                    js[k] = oid if take else idp
         else:
             inside = cc <= 0 and 0 <= alt0 <= hgt
             for v in range(v0, v1):
@@ -288,11 +301,11 @@ def render_frame(rnc, o, sph_c_cam, sph_c_ned, sph_r, cyl_xy, cyl_r, cyl_h, base
     alt = max(-o[2], 0.0)
     for v in range(h):
         base_z = yr[v] * e2z + e3z
-        row = v * w
+        zs, js = zbuf[v * w:(v + 1) * w], ids[v * w:(v + 1) * w]  # views from 0: vectorises
         for u in range(w):
             dz = xr[u] * e1z + base_z
-            zbuf[row + u] = np.float32(alt / dz) if dz > 0 else np.float32(np.inf)
-            ids[row + u] = -1
+            zs[u] = np.float32(alt / dz) if dz > 0 else np.float32(np.inf)
+            js[u] = -1
     tan_l, tan_r = xr[0], xr[w - 1]
     tan_t, tan_b = yr[0], yr[h - 1]
     # Frustum half-planes through the outermost pixel centres, widened by one pixel.
