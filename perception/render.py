@@ -16,7 +16,8 @@ pose): the same inputs give bit-identical frames.
 
 Two backends compute the same image:
 - ``"numba"`` (default): :mod:`perception.render_kernels`, one compiled pass per frame into
-  preallocated buffers (5–7× the numpy path on one core, tools/bench perception);
+  preallocated buffers (about 7× the numpy path on one core, tools/bench perception, session 13;
+  5–7× before its span loops vectorised);
 - ``"numpy"``: the vectorised reference (candidate pixels + ``np.minimum.at`` z-buffer), kept
   for the tests and as the benchmark's baseline.
 They agree to float32 rounding: depth within 1e-4 m and gray within 0.05 DN, except silhouette
