@@ -218,17 +218,21 @@ class SensorHead:
                 submitted[0] += 1
                 futures.append((i, self._pool.submit(self.renderer.render, scene, pos, q, t_us * 1e-6, out)))
 
-        for i, (pos, q, t_us) in enumerate(poses):
-            top_up()
-            if mine[i]:
-                fresh = final_fresh and i == n - 1
-                yield self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if fresh else self._scratch)
-            else:
-                j, future = futures.popleft()
-                assert j == i
-                frame = future.result()
-                top_up()  # the pool keeps rendering while the event model takes this frame
-                yield frame
+        try:
+            for i, (pos, q, t_us) in enumerate(poses):
+                top_up()
+                if mine[i]:
+                    fresh = final_fresh and i == n - 1
+                    yield self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if fresh else self._scratch)
+                else:
+                    j, future = futures.popleft()
+                    assert j == i
+                    frame = future.result()
+                    top_up()  # the pool keeps rendering while the event model takes this frame
+                    yield frame
+        finally:  # a span abandoned half-way (an error downstream): no render may outlive it in the ring
+            for _, future in futures:
+                future.cancel() or future.exception()
 
     def advance(self, scene: Scene, state: VehicleState, *, keep_events: bool = False,
                 n_subframes: int | None = None) -> int:
