@@ -70,8 +70,9 @@ def texture_params(tex: TextureConfig, depth_max_m: float) -> np.ndarray:
 
 
 class Renderer:
-    """Renders one camera. Precomputes the pixel rays once; ``render*`` is re-entrant (without
-    ``out``: each call has its own scratch and output arrays)."""
+    """Renders one camera. Precomputes the pixel rays once; ``render*`` may be called from
+    several threads at once (each thread keeps its own scratch z-buffer; without ``out`` each
+    call has its own output arrays)."""
 
     def __init__(self, camera: CameraConfig = DEFAULT_CAMERA, texture: TextureConfig = TextureConfig(),
                  backend: str = "numba") -> None:

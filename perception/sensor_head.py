@@ -10,7 +10,8 @@ the events are only counted (no event list is built), which is the fast path; as
 ``keep_events=True`` to get them.
 
 Buffers: the intermediate sub-frames are rendered into one scratch frame owned by the head
-(with render threads, also into a small ring of kept frames, one per frame in flight); the last
+(with render threads, also into a small ring of kept frames: one per frame in flight, plus
+the one the event model is reading); the last
 one (the control instant) into fresh arrays, so a :class:`SensorOutput` stays valid after the
 next window.
 

@@ -18,8 +18,10 @@
    and writing the flight folder. The runs are the same flight: ``lockstep_spread_m`` is the
    largest distance between their positions at the same simulated instant (0 when deterministic).
 4. The chain's floor on this machine (``tools/latency_floor.py``, after the flights, with the
-   machine otherwise idle): two Zenoh hops, one frame render and one policy call, each alone
-   and paced at 30 Hz; their sum is the least a frame can take here, printed beside the p50.
+   machine otherwise idle): the two Zenoh hops (a state, a frame), one frame render and one
+   policy call, each alone and paced at 30 Hz; their sum, printed beside the p50, is less than
+   a frame can take here (no events, BEM, MAVLink or waiting counted). A failure there is
+   printed and the flights' figures still are.
 Peer for reference (their report, not run here): gym-pybullet-drones 10.8x with 64x48 vision,
 without events or a learned policy. Last line: one JSON object.
 """
@@ -189,7 +191,7 @@ def main() -> int:
     a = ap.parse_args()
     if a.lockstep_runs < 1:
         ap.error("--lockstep-runs must be >= 1")
-    if 0 < a.floor_samples < 10:
+    if a.floor_samples < 0 or 0 < a.floor_samples < 10:
         ap.error("--floor-samples must be 0 or >= 10")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d) if a.keep is None else a.keep
@@ -203,7 +205,12 @@ def main() -> int:
         rtf["all"] = [round(x["rtf_offboard"], 3) for x in runs]
         spread = lockstep_spread_m([x["record"] for x in runs])
         outcomes = sorted({x["outcome"] for x in runs})
-    floor = measure_floor(a.model, a.scene, a.floor_samples, port=17499) if a.floor_samples else None
+    floor, floor_error = None, ""
+    if a.floor_samples:
+        try:  # the flights' figures are printed whatever happens here
+            floor = measure_floor(a.model, a.scene, a.floor_samples, port=17499)
+        except Exception as e:  # noqa: BLE001 - reported, not fatal
+            floor_error = f"{type(e).__name__}: {e}"
     print(f"{'measure':48s} {'value':>12s}   target")
     print(f"real-time flights: {rt['flights']} of {a.scene} at {a.speed_mps:g} m/s, outcomes {rt['outcome']}; "
           f"{rt['n_setpoints']} frames flown in OFFBOARD until then ({rt['n_setpoints_all']} in all)")
@@ -217,6 +224,8 @@ def main() -> int:
           f"   (median of {rtf['all']}; {rtf['offboard_sim_s']:.1f} s simulated each)")
     print(f"{'  end to end (start-up, take-off, plots incl.)':48s} {rtf['rtf_end_to_end']:10.2f} x    ({rtf['wall_s']:.1f} s wall)")
     print(f"{'lockstep runs: largest position difference':48s} {spread:10.3g} m    (same instant; outcomes {', '.join(outcomes)})")
+    if floor_error:
+        print(f"the chain's floor was not measured: {floor_error}")
     if floor is not None:
         print("the chain's stages alone on this machine, paced at 30 Hz (tools/latency_floor.py):")
         print_floor(floor)
@@ -225,6 +234,7 @@ def main() -> int:
     print("peer (its report, not run here): gym-pybullet-drones 10.8x with 64x48 vision, no events, no learned policy")
     extra = {} if floor is None else {
         "floor_p50_ms": round(floor["chain_floor_p50_ms"], 3), "zenoh_hop_p50_ms": round(floor["zenoh_hop"]["p50_ms"], 3),
+        "zenoh_state_hop_p50_ms": round(floor["zenoh_state_hop"]["p50_ms"], 3),
         "onnx_paced_p50_ms": round(floor["onnx"]["paced"]["p50_ms"], 3),
         "render_paced_p50_ms": round(floor["render"]["paced"]["p50_ms"], 3)}
     print(json.dumps({"latency_p50_ms": round(rt["latency_p50_ms"], 3), "latency_p99_ms": round(rt["latency_p99_ms"], 3),

@@ -3,15 +3,16 @@
 
 ``tools/bench companion`` measures the whole chain: the SITL's state -> Zenoh -> perception
 renders the control instant's frame -> Zenoh -> the companion's policy -> MAVLink -> the SITL.
-This measures the stages that no code of ours can make shorter, each alone, on the same
-inputs, paced at the control rate as in flight and back to back for comparison:
+This measures the stages that dominate it, each alone, on the same inputs, paced at the control rate as in flight and back to back for comparison:
 
-1. ``zenoh_hop``: one Zenoh put of a frame-sized payload from one process to a subscriber
-   callback in another, over loopback TCP with the stack's own config (``sitl.bus.zenoh_config``),
-   ``CLOCK_MONOTONIC`` (system-wide) at the put and at the callback. The chain has two hops.
+1. ``zenoh_state_hop``, ``zenoh_hop``: one Zenoh put of a state-sized and of a frame-sized
+   payload (the chain's two hops) from one process to a subscriber callback in another, over
+   loopback TCP with the stack's own config (``sitl.bus.zenoh_config``), ``CLOCK_MONOTONIC``
+   (system-wide) at the put and at the callback; the payload's packing and ``to_bytes`` included.
 2. ``onnx``: ``policy.runtime.OnnxPolicyRuntime.predict`` on one thread, batch 1.
 3. ``render``: one depth + grayscale frame of the native camera (``perception.render``) at a
-   course pose, into a kept buffer, as the sensor head renders the control instant's frame.
+   course pose, into fresh arrays, as the sensor head renders the control instant's frame
+   (the events and the BEM of that window are not counted: the floor stays a lower bound).
 
 Paced (one call per 1/30 s, idle between, as in flight) is the figure that applies to the
 chain; on this 2-core VM it is about twice the back-to-back one for the network and the render
@@ -42,6 +43,7 @@ import numpy as np  # noqa: E402
 ROOT = _bootstrap.ROOT
 RATE_HZ = 30.0
 ZENOH_KEY = "fusionfly/latency_floor/hop"
+WARM = 20  # Zenoh puts left out at the start
 
 
 def _percentiles(spans_s: list[float]) -> dict[str, float]:
@@ -84,12 +86,11 @@ def render_floor(scene_spec: str, n: int) -> dict[str, dict[str, float]]:
 
     scene = scene_from_spec(scene_spec)
     r = Renderer()
-    out = r.new_frame()
     pose = {"k": 0}
 
-    def one() -> None:  # along the course line at 5 m/s per frame period, 2 m up, level
+    def one() -> None:  # along the course line at 5 m/s per frame period, 2 m up, level; fresh arrays
         pose["k"] += 1
-        r.render(scene, (2.0 + 5.0 * (pose["k"] % 300) / RATE_HZ, 0.0, -2.0), (1.0, 0.0, 0.0, 0.0), 0.0, out=out)
+        r.render(scene, (2.0 + 5.0 * (pose["k"] % 300) / RATE_HZ, 0.0, -2.0), (1.0, 0.0, 0.0, 0.0), 0.0)
 
     for _ in range(10):
         one()
@@ -97,20 +98,21 @@ def render_floor(scene_spec: str, n: int) -> dict[str, dict[str, float]]:
 
 
 def _zenoh_sub(port: int, n: int, timeout_s: float) -> int:
-    """Child: listen on ``port``, take ``n`` samples (or until ``timeout_s``), print the spans as JSON."""
+    """Child: listen on ``port`` and take samples until sample ``n − 1`` has come or
+    ``timeout_s`` passed; print ``{seq: span_s}`` as JSON (what came: a lost sample is absent)."""
     import threading
 
     import zenoh
 
     from sitl.bus import zenoh_config
 
-    spans: list[float] = []
+    spans: dict[int, float] = {}
     done = threading.Event()
 
     def on_sample(sample) -> None:
-        t_put = struct.unpack_from("<d", sample.payload.to_bytes())[0]
-        spans.append(time.clock_gettime(time.CLOCK_MONOTONIC) - t_put)
-        if len(spans) >= n:
+        t_put, seq = struct.unpack_from("<dI", sample.payload.to_bytes())
+        spans[seq] = time.clock_gettime(time.CLOCK_MONOTONIC) - t_put
+        if seq >= n - 1:
             done.set()
 
     session = zenoh.open(zenoh_config(listen=(f"tcp/127.0.0.1:{port}",)))
@@ -126,39 +128,43 @@ def _zenoh_sub(port: int, n: int, timeout_s: float) -> int:
 
 
 def zenoh_floor(port: int, n: int, payload_bytes: int) -> dict[str, float]:
-    """One-way hop, paced at the control rate, ``payload_bytes`` like a 96-px frame (the
-    first ``warm`` samples, while the peers finish meeting, are left out)."""
+    """One-way hop of ``n`` puts of ``payload_bytes``, paced at the control rate, after
+    ``WARM`` puts while the peers finish meeting (left out). ``n`` in the result counts the
+    samples that arrived; ``lost`` those that did not (the stack's publishers drop rather
+    than block, and so does this one)."""
     import zenoh
 
     from sitl.bus import zenoh_config
 
-    warm = 20
-    child = subprocess.Popen([sys.executable, __file__, "--zenoh-sub", str(port), str(n + warm)],
+    total = n + WARM
+    wait_s = total / RATE_HZ + 10.0
+    child = subprocess.Popen([sys.executable, __file__, "--zenoh-sub", str(port), str(total), str(wait_s)],
                              stdout=subprocess.PIPE, text=True)
     try:
         if child.stdout.readline().strip() != "ready":
-            raise RuntimeError("the Zenoh subscriber process did not start")
+            raise RuntimeError(f"the Zenoh subscriber process did not start (is TCP port {port} free?)")
         session = zenoh.open(zenoh_config(connect=(f"tcp/127.0.0.1:{port}",)))
         try:
             pub = session.declare_publisher(ZENOH_KEY, congestion_control=zenoh.CongestionControl.DROP)
             time.sleep(1.0)  # the peers meet
-            pad = bytes(max(0, payload_bytes - 8))
+            pad = bytes(max(0, payload_bytes - 12))
             next_s = time.perf_counter()
-            for _ in range(n + warm):
+            for seq in range(total):
                 next_s += 1.0 / RATE_HZ
                 time.sleep(max(0.0, next_s - time.perf_counter()))
-                pub.put(struct.pack("<d", time.clock_gettime(time.CLOCK_MONOTONIC)) + pad)
-            out, _ = child.communicate(timeout=30)
+                pub.put(struct.pack("<dI", time.clock_gettime(time.CLOCK_MONOTONIC), seq) + pad)
+            out, _ = child.communicate(timeout=wait_s + 20.0)
         finally:
             session.close()
     finally:
         if child.poll() is None:
             child.kill()
             child.wait()
-    spans = json.loads(out.strip().splitlines()[-1])[warm:]
+    got = {int(k): v for k, v in json.loads(out.strip().splitlines()[-1]).items()}
+    spans = [got[k] for k in sorted(got) if k >= WARM]
     if not spans:
         raise RuntimeError("no Zenoh sample reached the subscriber process")
-    return _percentiles(spans)
+    return {**_percentiles(spans), "lost": n - len(spans)}
 
 
 def frame_payload_bytes(size_px: int) -> int:
@@ -172,22 +178,27 @@ def frame_payload_bytes(size_px: int) -> int:
 def measure(model: Path, scene: str, n: int, port: int) -> dict:
     """Every figure of the module docstring, and their sum (``chain_floor_p50_ms``)."""
     from policy.runtime import OnnxPolicyRuntime
+    from sitl.msgs import STATE_STRUCT
 
     payload = frame_payload_bytes(OnnxPolicyRuntime(model).image_size_px)
+    state_hop = zenoh_floor(port, n, STATE_STRUCT.size)
     hop = zenoh_floor(port, n, payload)
     onnx = onnx_floor(model, n)
     render = render_floor(scene, n)
-    chain = 2 * hop["p50_ms"] + onnx["paced"]["p50_ms"] + render["paced"]["p50_ms"]
-    return {"zenoh_hop": hop, "onnx": onnx, "render": render, "chain_floor_p50_ms": chain, "payload_bytes": payload}
+    chain = state_hop["p50_ms"] + hop["p50_ms"] + onnx["paced"]["p50_ms"] + render["paced"]["p50_ms"]
+    return {"zenoh_state_hop": state_hop, "zenoh_hop": hop, "onnx": onnx, "render": render,
+            "chain_floor_p50_ms": chain, "payload_bytes": payload, "state_bytes": STATE_STRUCT.size}
 
 
 def print_table(f: dict) -> None:
-    hop, onnx, render = f["zenoh_hop"], f["onnx"], f["render"]
-    print(f"  Zenoh hop, {f['payload_bytes']} B, paced, p50 / p99          {hop['p50_ms']:6.2f} / {hop['p99_ms']:.2f} ms")
+    onnx, render = f["onnx"], f["render"]
+    for what, hop, size in (("state", f["zenoh_state_hop"], f["state_bytes"]), ("frame", f["zenoh_hop"], f["payload_bytes"])):
+        lost = f", {hop['lost']} of {hop['n'] + hop['lost']} lost" if hop["lost"] else ""
+        print(f"  {f'Zenoh hop, {what} ({size} B), paced, p50 / p99':47s} {hop['p50_ms']:6.2f} / {hop['p99_ms']:.2f} ms{lost}")
     for name, d in (("ONNX policy", onnx), ("render one frame", render)):
         print(f"  {name + ', paced (back to back), p50':47s} {d['paced']['p50_ms']:6.2f} ms ({d['back_to_back']['p50_ms']:.2f})"
               f"   p99 {d['paced']['p99_ms']:.2f} ms")
-    print(f"  {'floor: 2 hops + render + policy, p50':47s} {f['chain_floor_p50_ms']:6.2f} ms")
+    print(f"  {'floor: the 2 hops + render + policy, p50':47s} {f['chain_floor_p50_ms']:6.2f} ms")
 
 
 def main() -> int:
@@ -196,10 +207,10 @@ def main() -> int:
     ap.add_argument("--scene", default="static:2000001")
     ap.add_argument("--samples", type=int, default=300, help="calls (and Zenoh samples) per figure")
     ap.add_argument("--port", type=int, default=17499, help="loopback TCP port of the Zenoh hop")
-    ap.add_argument("--zenoh-sub", nargs=2, type=int, metavar=("PORT", "N"), help=argparse.SUPPRESS)
+    ap.add_argument("--zenoh-sub", nargs=3, metavar=("PORT", "N", "TIMEOUT_S"), help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.zenoh_sub:
-        return _zenoh_sub(a.zenoh_sub[0], a.zenoh_sub[1], timeout_s=120.0)
+        return _zenoh_sub(int(a.zenoh_sub[0]), int(a.zenoh_sub[1]), float(a.zenoh_sub[2]))
     if a.samples < 10:
         ap.error("--samples must be >= 10")
     if not a.model.is_file():

@@ -226,8 +226,10 @@ def test_that_the_sensor_head_is_deterministic_and_windows_events():
 
 
 def test_that_render_threads_give_the_same_frames_and_events_as_one_thread():
-    # the render threads only render ahead; the event model consumes the sub-frames in order,
-    # so any thread count must give bit-identical windows (and spans of 1 and of many sub-frames)
+    # the pool threads render ahead and the calling thread renders its share; the event model
+    # consumes the sub-frames in order, so any thread count must give bit-identical windows (and
+    # spans of 1 and of many sub-frames, the window's own frame a fresh array that later
+    # windows leave alone: the comparison runs after all three)
     scene = generate_scene("mixed", 3)
     q0, q1 = euler_to_quat(0, 0, 0.0), euler_to_quat(0, 0, 0.3)
 

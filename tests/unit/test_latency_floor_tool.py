@@ -28,13 +28,16 @@ def test_that_the_payload_is_the_size_of_an_encoded_frame():
 
 def test_that_every_zenoh_sample_reaches_the_other_process_once():
     hop = latency_floor.zenoh_floor(port=17498, n=15, payload_bytes=latency_floor.frame_payload_bytes(96))
-    assert hop["n"] == 15  # 20 warm-up samples are dropped, none lost or counted twice
+    # the warm-up puts are left out by their sequence number; on loopback at 30 Hz none is lost
+    assert (hop["n"], hop["lost"]) == (15, 0)
     assert 0 < hop["p50_ms"] <= hop["p99_ms"]  # after the put, on one system-wide clock
 
 
 def test_that_paced_calls_are_counted_and_spaced():
     calls = []
+    t0 = latency_floor.time.perf_counter()
     out = latency_floor.timed(lambda: calls.append(latency_floor.time.perf_counter()), 12, 0.01)
     assert out["n"] == 12 and len(calls) == 12
-    # one call per period: the schedule is absolute, so 11 periods span at least 0.11 s
-    assert calls[-1] - calls[0] >= 11 * 0.01 - 1e-3
+    # the schedule is absolute: call k comes no earlier than k + 1 periods after the start
+    # (a lower bound that sleeping guarantees, not a timing assertion)
+    assert all(c - t0 >= (k + 1) * 0.01 for k, c in enumerate(calls))
