@@ -49,6 +49,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import zenoh
 
@@ -107,6 +108,15 @@ class PerceptionConfig:
     # control instant goes out one render after its state arrived (README "Real time and
     # lockstep"). -1: always planned (then capped by max_subframes).
     span_subframes: int = 0
+    # free-running: for this long after publishing a frame, the states that arrive are not
+    # rendered (their span joins the next rendered one, so the window's BEM has fewer
+    # sub-frames there), leaving both cores to the companion while it decides on that frame.
+    # Why (session 13): a sub-frame rendered beside the policy slowed it (both compete for
+    # the 2 cores); over three pairs of tools/bench companion runs, alternated, the policy's
+    # p99 wall time fell from 5.2-6.4 to 3.6-4.5 ms and the frame-to-setpoint p99 from
+    # 11.59 / 12.07 / 12.85 to 11.36 / 9.76 / 10.90 ms with 6 ms. Lockstep renders no state
+    # between control instants, so it does not apply there.
+    render_holdoff_ms: float = 6.0
 
     @property
     def span_n(self) -> int | None:
@@ -140,6 +150,8 @@ class PerceptionConfig:
             raise ValueError(f"span_subframes must be >= -1 (0: auto, -1: planned), got {self.span_subframes}")
         if not 0 < self.frame_rate_hz <= 1000:
             raise ValueError(f"frame rate must be in (0, 1000] Hz, got {self.frame_rate_hz}")
+        if not 0 <= self.render_holdoff_ms < 1000.0 / self.frame_rate_hz:
+            raise ValueError(f"render_holdoff_ms must be in [0, one frame period), got {self.render_holdoff_ms}")
 
 
 def query_scene(session: zenoh.Session, vehicle: str, timeout_s: float, retry_s: float,
@@ -232,7 +244,10 @@ def main(cfg: PerceptionConfig) -> int:
 
 
 def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQueue,
-         pub: zenoh.Publisher, stop: threading.Event) -> int:
+         pub: zenoh.Publisher, stop: threading.Event,
+         clock: Callable[[], float] = time.perf_counter) -> int:
+    """The loop: states in, frames out (module docstring). ``clock``: wall seconds, for the
+    latency figures and the render holdoff (tests give a simulated one)."""
     cam = cfg.camera
     period_us = 1e6 / cfg.frame_rate_hz
     span_n = cfg.span_n
@@ -244,11 +259,12 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
     delays: collections.deque[float] = collections.deque(maxlen=10_000)  # the last ~5 min at 30 Hz
     to_loop: collections.deque[float] = collections.deque(maxlen=10_000)  # of which: arrival -> taken
     windows: collections.deque[float] = collections.deque(maxlen=10_000)  # of which: the window's wall time
+    holdoff_until = 0.0  # clock() until which no state between control instants is rendered
     while not stop.is_set() and not (cfg.max_windows and seq >= cfg.max_windows):
         st = queue.get(0.1)
         if st is None:
             continue
-        taken = time.perf_counter()
+        taken = clock()
         if last is not None and st.t_us in (last.t_us, prev_t_us):
             if st.t_us == last_frame_t_us:
                 pub.put(last_payload)  # a repeated state: nothing new to render, say it again
@@ -257,15 +273,16 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
             out = head.reset(scene, st)  # first state, or the SITL's clock restarted
         elif st.t_us + 1 >= next_frame_us:  # 1 µs: the SITL's integer clock floors the grid
             out = head.window(scene, st, n_subframes=span_n)
-            windows.append(time.perf_counter() - taken)
+            windows.append(clock() - taken)
         elif cfg.lockstep:
             # no latency to hide: a window spans control instant to control instant, rendered
             # as the in-process runner renders it (policy.frames)
             continue
         elif st.t_us + (st.t_us - prev_t_us) + 1 < next_frame_us:
             # not the last state before the control instant: render it now (the one just before
-            # is left to the window, so the renderer is idle when the control state arrives)
-            if head.due(st):
+            # is left to the window, so the renderer is idle when the control state arrives),
+            # unless the companion is still deciding on the frame just published (holdoff)
+            if clock() >= holdoff_until and head.due(st):
                 head.advance(scene, st, n_subframes=span_n)
             last, prev_t_us = st, st.t_us
             continue
@@ -281,10 +298,11 @@ def _run(cfg: PerceptionConfig, head: SensorHead, scene: Scene, queue: _StateQue
                                                  depth_max_m=cam.depth_max_m)
         last_payload = msg.encode()
         pub.put(last_payload)
+        holdoff_until = clock() + cfg.render_holdoff_ms * 1e-3
         seq += 1
         t_in = queue.arrival.get(st.t_us)
         if t_in is not None:
-            delays.append(time.perf_counter() - t_in)
+            delays.append(clock() - t_in)
             to_loop.append(taken - t_in)
     for what, xs in (("state arrival -> frame published", delays), ("  of which arrival -> taken by the loop", to_loop),
                      ("  of which the window (render, events, BEM)", windows)):
@@ -316,6 +334,9 @@ def cli(argv: list[str] | None = None) -> int:
                          f"{REALTIME_MAX_SUBFRAMES} free-running with --span-subframes -1)")
     ap.add_argument("--span-subframes", type=int, default=0,
                     help="sub-frames per rendered span between states (0: planned in lockstep, 1 free-running; -1: always planned)")
+    ap.add_argument("--render-holdoff-ms", type=float, default=PerceptionConfig.render_holdoff_ms,
+                    help="free-running: ms after a published frame in which arriving states are not rendered "
+                         "(the companion decides meanwhile; 0: render every due state)")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(name)s: %(message)s")
@@ -325,6 +346,7 @@ def cli(argv: list[str] | None = None) -> int:
                                camera=DEFAULT_CAMERA.with_size(a.width, a.height), lockstep=a.lockstep,
                                frame_rate_hz=a.frame_rate, render_threads=a.render_threads,
                                max_subframes=a.max_subframes, span_subframes=a.span_subframes,
+                               render_holdoff_ms=a.render_holdoff_ms,
                                scene_timeout_s=a.scene_timeout)
     except ValueError as e:
         ap.error(str(e))

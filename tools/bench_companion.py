@@ -64,7 +64,7 @@ def _vm_hwm_mb(pid: int) -> float:
 
 
 def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, render_threads: int,
-             max_subframes: int = 0) -> dict:
+             max_subframes: int = 0, holdoff_ms: float | None = None) -> dict:
     """One real-time flight in ``tmp``: its frames (latency_samples), the companion's CPU and
     peak memory, and how the flight ended."""
     from policy.runtime import OnnxPolicyRuntime
@@ -73,8 +73,9 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, r
     lat_csv = tmp / "latency.csv"
     stack = Stack(tmp, instance=6)
     stack.start_sitl(scene, "--latency-log", str(lat_csv))
+    holdoff = () if holdoff_ms is None else ("--render-holdoff-ms", str(holdoff_ms))
     stack.start_perception(OnnxPolicyRuntime(model).image_size_px, "--render-threads", str(render_threads),
-                           "--max-subframes", str(max_subframes), "-v")
+                           "--max-subframes", str(max_subframes), *holdoff, "-v")
     stack.start_companion(model, speed)
     procs = stack.procs
     watch = FlightWatch(stack, scene_from_spec(scene).course)
@@ -122,14 +123,14 @@ def latency_figures(frames: pd.DataFrame) -> dict:
 
 
 def realtime_flights(model: Path, scene: str, speed: float, seconds: float, tmp: Path, render_threads: int,
-                     max_subframes: int, min_frames: int, max_flights: int) -> dict:
+                     max_subframes: int, min_frames: int, max_flights: int, holdoff_ms: float | None = None) -> dict:
     """Real-time flights of the same course until ``min_frames`` OFFBOARD frames are pooled (a
     p99 over fewer than ~300 frames is little more than the largest one; the student often
     collides within a few seconds) or ``max_flights`` have flown."""
     flights = []
     while len(flights) < max_flights:
         flights.append(realtime(model, scene, speed, seconds, tmp / f"realtime_{len(flights)}", render_threads,
-                                max_subframes))
+                                max_subframes, holdoff_ms))
         if sum(int((f["frames"].nav_state == NavState.OFFBOARD).sum()) for f in flights) >= min_frames:
             break
     decisions = sum(f["decisions"] for f in flights)
@@ -186,6 +187,8 @@ def main() -> int:
     ap.add_argument("--lockstep-runs", type=int, default=3, help="lockstep flights; the median real-time factor is reported")
     ap.add_argument("--keep", type=Path, default=None, help="keep the runs' files (latency.csv, logs, lockstep flight) in this folder")
     ap.add_argument("--render-threads", type=int, default=0, help="perception's sub-frame render threads (0: auto, 2 in lockstep, else 1)")
+    ap.add_argument("--render-holdoff-ms", type=float, default=None,
+                    help="perception's --render-holdoff-ms in the real-time flights (default: perception's own)")
     ap.add_argument("--floor-samples", type=int, default=300,
                     help="calls per figure of the chain's floor (tools/latency_floor.py); 0: skip it")
     a = ap.parse_args()
@@ -197,7 +200,7 @@ def main() -> int:
         tmp = Path(d) if a.keep is None else a.keep
         tmp.mkdir(parents=True, exist_ok=True)
         rt = realtime_flights(a.model, a.scene, a.speed_mps, a.seconds, tmp, a.render_threads, a.max_subframes,
-                              a.min_frames, a.max_flights)
+                              a.min_frames, a.max_flights, a.render_holdoff_ms)
         # the same deterministic flight a few times: its OFFBOARD part is short, so take the median
         runs = sorted((lockstep(a.model, a.scene, a.speed_mps, tmp, a.render_threads, i) for i in range(a.lockstep_runs)),
                       key=lambda x: x["rtf_offboard"])

@@ -16,7 +16,9 @@ def test_that_free_running_caps_the_sub_frames_and_lockstep_keeps_the_training_c
     assert subframe_count(free.head_subframes, 1e5, 1 / 30) == REALTIME_MAX_SUBFRAMES
     assert subframe_count(lock.head_subframes, 1e5, 1 / 30) == 48
     assert (lock.threads, free.threads, PerceptionConfig(render_threads=3).threads) == (2, 1, 3)
-    for bad in (dict(max_subframes=-1), dict(render_threads=-1)):
+    assert PerceptionConfig().render_holdoff_ms == 6.0  # free-running default (its comment: measured)
+    for bad in (dict(max_subframes=-1), dict(render_threads=-1), dict(render_holdoff_ms=-1.0),
+                dict(render_holdoff_ms=40.0)):  # 40 ms: longer than the 1/30 s frame period
         with pytest.raises(ValueError, match=next(iter(bad))):
             PerceptionConfig(**bad)
 
@@ -59,8 +61,9 @@ class _Head:
         return True
 
 
-@pytest.mark.parametrize("lockstep", [False, True], ids=["free-running", "lockstep"])
-def test_that_the_loop_renders_states_ahead_but_leaves_the_one_before_each_control_instant(lockstep):
+@pytest.mark.parametrize("lockstep,holdoff_ms", [(False, 0.0), (False, 6.0), (True, 6.0)],
+                         ids=["free-running", "free-running-holdoff", "lockstep"])
+def test_that_the_loop_renders_states_ahead_but_leaves_the_one_before_each_control_instant(lockstep, holdoff_ms):
     import threading
 
     from perception.__main__ import _run
@@ -71,6 +74,7 @@ def test_that_the_loop_renders_states_ahead_but_leaves_the_one_before_each_contr
     states = [VehicleState(u, (0.0, 0.0, -3.0), (5.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) for u in t]
     states.insert(10, states[9])  # the state just before a control instant, repeated
     stop = threading.Event()
+    wall = {"s": 0.0}  # a simulated wall clock: each state arrives 1/300 s after the one before
 
     class _Queue:
         arrival: dict = {}
@@ -79,12 +83,13 @@ def test_that_the_loop_renders_states_ahead_but_leaves_the_one_before_each_contr
             if not states:
                 stop.set()
                 return None
+            wall["s"] += 1 / 300
             return states.pop(0)
 
     put = []
     head = _Head()
-    seq = _run(PerceptionConfig(lockstep=lockstep, network_size_px=8), head, None, _Queue(),
-               type("P", (), {"put": lambda self, b: put.append(b)})(), stop)
+    seq = _run(PerceptionConfig(lockstep=lockstep, network_size_px=8, render_holdoff_ms=holdoff_ms), head, None,
+               _Queue(), type("P", (), {"put": lambda self, b: put.append(b)})(), stop, clock=lambda: wall["s"])
     windows = [c for c in head.calls if c[0] in ("reset", "window")]
     assert [c[1] for c in windows] == [t[0], t[10], t[20], t[30]] and seq == 4
     assert len(put) == 4  # one frame per control instant; the repeated state is neither rendered nor republished
@@ -92,6 +97,8 @@ def test_that_the_loop_renders_states_ahead_but_leaves_the_one_before_each_contr
     if lockstep:
         assert advanced == [] and all(c[2] is None for c in windows[1:])  # planned windows, as in training
     else:
-        # every state but the control instants and the one just before each is rendered ahead, one sub-frame each
-        assert advanced == [u for k, u in enumerate(t) if k % 10 not in (0, 9)]
+        # every state but the control instants and the one just before each is rendered ahead, one
+        # sub-frame each; with the holdoff, not the one 3.3 ms after a frame either (6.7 ms is rendered)
+        skipped = (0, 9, 1) if holdoff_ms else (0, 9)
+        assert advanced == [u for k, u in enumerate(t) if k % 10 not in skipped]
         assert {c[2] for c in head.calls if c[0] != "reset"} == {1}
