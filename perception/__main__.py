@@ -112,10 +112,11 @@ class PerceptionConfig:
     # rendered (their span joins the next rendered one, so the window's BEM has fewer
     # sub-frames there), leaving both cores to the companion while it decides on that frame.
     # Why (session 13): a sub-frame rendered beside the policy slowed it (both compete for
-    # the 2 cores); over three pairs of tools/bench companion runs, alternated, the policy's
-    # p99 wall time fell from 5.2-6.4 to 3.6-4.5 ms and the frame-to-setpoint p99 from
-    # 11.59 / 12.07 / 12.85 to 11.36 / 9.76 / 10.90 ms with 6 ms. Lockstep renders no state
-    # between control instants, so it does not apply there.
+    # the 2 cores); over four pairs of tools/bench companion runs, alternated, the frame-to-
+    # setpoint p99 fell from 11.59 / 12.07 / 12.85 / 12.63 to 11.36 / 9.76 / 10.90 / 11.61 ms
+    # with 6 ms, and the policy's p99 wall time (three pairs) from 5.2-7.7 to 3.6-5.8 ms; the
+    # p50 rose in three pairs of four, by up to 0.75 ms (cause not found). Lockstep renders no
+    # state between control instants, so it does not apply there.
     render_holdoff_ms: float = 6.0
 
     @property
