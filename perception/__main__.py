@@ -88,11 +88,10 @@ class PerceptionConfig:
     scene_timeout_s: float = 30.0
     scene_retry_s: float = 0.5
     max_windows: int = 0  # stop after this many published frames (tests); 0 = run until a signal
-    # sub-frame render threads, this process's own included (SensorHeadConfig.render_threads);
-    # the frames are the same for any count. 0 = auto: 2 in lockstep, where the SITL and the
-    # companion wait for the frame and the second core is idle (tools/bench companion, OFFBOARD
-    # part: 2.06-2.19x vs 1.47x with one, session 8, when 2 meant two pool threads; session 13:
-    # one pool thread and this one, 9.5 against 10.5 ms for a 9-sub-frame window alone, dev); 1
+    # sub-frame render threads, this process's own included (SensorHeadConfig.render_threads,
+    # where the split is explained); the frames are the same for any count. 0 = auto: 2 in
+    # lockstep, where the SITL and the companion wait for the frame and the second core is idle
+    # (tools/bench companion, OFFBOARD part: 2.06-2.19x vs 1.47x with one, session 8); 1
     # when free-running, where they share the two cores with it: the real-time p99 latency
     # varied from run to run (24-68 ms) with either count, so no gain was shown there
     render_threads: int = 0
@@ -112,11 +111,13 @@ class PerceptionConfig:
     # rendered (their span joins the next rendered one, so the window's BEM has fewer
     # sub-frames there), leaving both cores to the companion while it decides on that frame.
     # Why (session 13): a sub-frame rendered beside the policy slowed it (both compete for
-    # the 2 cores); over four pairs of tools/bench companion runs, alternated, the frame-to-
-    # setpoint p99 fell from 11.59 / 12.07 / 12.85 / 12.63 to 11.36 / 9.76 / 10.90 / 11.61 ms
-    # with 6 ms, and the policy's p99 wall time (three pairs) from 5.2-7.7 to 3.6-5.8 ms; the
-    # p50 rose in three pairs of four, by up to 0.75 ms (cause not found). Lockstep renders no
-    # state between control instants, so it does not apply there.
+    # the 2 cores). Over four pairs of real-time runs, alternated, the frame-to-setpoint p99
+    # fell from 11.59 / 12.07 / 12.85 / 12.63 to 11.36 / 9.76 / 10.90 / 11.61 ms with 6 ms,
+    # and the policy's p99 wall time (three pairs) from 5.2-7.7 to 3.6-5.8 ms; the p50 rose in
+    # three pairs of four, by up to 0.75 ms (cause not found). Pair 4 is `tools/bench companion
+    # --render-holdoff-ms 0` against `6`; pairs 1-3 ran a development build switched by an
+    # environment variable, and pair 2's figures were computed from its latency.csv files.
+    # Lockstep renders no state between control instants, so it does not apply there.
     render_holdoff_ms: float = 6.0
 
     @property

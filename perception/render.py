@@ -92,7 +92,7 @@ class Renderer:
         self._tex = texture_params(texture, camera.depth_max_m)
         # scratch z-buffer, one per thread that renders (a sensor head's render threads each keep
         # theirs: session 13, a fresh 300 kB buffer per frame was new pages every time)
-        self._scratch = threading.local()
+        self._per_thread = threading.local()
 
     def new_frame(self) -> RenderedFrame:
         """Empty output buffers for ``render*(…, out=)``."""
@@ -131,9 +131,9 @@ class Renderer:
         centers = np.ascontiguousarray(snap.sphere_centers_ned_m, dtype=np.float64).reshape(-1, 3)
         c_cam = (centers - o) @ r_nc
         n_obj = len(snap.sphere_radii_m) + len(snap.cylinder_radii_m)
-        zbuf = getattr(self._scratch, "zbuf", None)
+        zbuf = getattr(self._per_thread, "zbuf", None)
         if zbuf is None:
-            zbuf = self._scratch.zbuf = np.empty(cam.width_px * cam.height_px, F)
+            zbuf = self._per_thread.zbuf = np.empty(cam.width_px * cam.height_px, F)
         render_frame(r_nc, o, c_cam, centers, _f64(snap.sphere_radii_m),
                      np.ascontiguousarray(snap.cylinder_centers_xy_m, dtype=np.float64).reshape(-1, 2),
                      _f64(snap.cylinder_radii_m), _f64(snap.cylinder_heights_m), self._bases(n_obj), self._tex,

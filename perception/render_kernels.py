@@ -57,10 +57,16 @@ def _axis_bounds(a, z, r, f, c, n):
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _nearer(t32, zb, idp):
+    """The z-test (module docstring): strictly nearer, or as near as the ground it replaces.
+    Bitwise operators, so that a span loop using it stays branch-free and vectorises."""
+    return (t32 < zb) | ((t32 == zb) & (idp < 0))
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _put(zbuf, ids, p, t, oid):
     t32 = np.float32(t)
-    zb = zbuf[p]
-    if t32 < zb or (t32 == zb and ids[p] < 0):
+    if _nearer(t32, zbuf[p], ids[p]):
         zbuf[p] = t32
         ids[p] = oid
 
@@ -86,7 +92,7 @@ def _sphere_span(zbuf, ids, row, lo, hi, xr32, xm, a_, dm, bm, xc, cc, oid, behi
             t = t if b > 0 else inf
         zb = zs[k]
         idp = js[k]
-        take = (t < zb) | ((t == zb) & (idp < 0))
+        take = _nearer(t, zb, idp)
         zs[k] = t if take else zb
         js[k] = oid if take else idp
 
@@ -238,8 +244,7 @@ def _cylinders(zbuf, ids, cxy, rs, hs, id0, o, rnc, fx, cx, cy, w, h, depth_max,
                     t = cc / (math.sqrt(max(d, 0.0)) - (bm + dx * b1))
                     t32 = np.float32(t)
                     zb, idp = zs[k], js[k]
-                    take = ((t > 0) & (alt0 - t * (dzm + dx * e1z) <= hgt)
-                            & ((t32 < zb) | ((t32 == zb) & (idp < 0))))
+                    take = (t > 0) & (alt0 - t * (dzm + dx * e1z) <= hgt) & _nearer(t32, zb, idp)
                     zs[k] = t32 if take else zb
                     js[k] = oid if take else idp
         else:

@@ -26,6 +26,7 @@ rendering by 4× but its BEM, upsampled, cannot agree pixel for pixel with a nat
 """
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -59,7 +60,8 @@ class SensorHeadConfig:
     # render ahead and the calling thread renders every (n + 1)-th sub-frame besides feeding
     # the event model. Why (session 13): before, n pool threads rendered every sub-frame while
     # the calling thread only fed events and waited, three busy threads on two cores; a
-    # 9-sub-frame lockstep window took 10.5 ms with 2 pool threads against 12.9 ms with none.
+    # 9-sub-frame lockstep window alone took 10.5 ms that way with 2 pool threads, 9.5 ms with
+    # this split on 2 threads, 12.9 ms on one (a development timing script).
     render_threads: int = 1
 
     def __post_init__(self) -> None:
@@ -198,33 +200,33 @@ class SensorHead:
         the frames in order (the share that keeps both busy when an event step costs about a
         third of a render, as at 320×240)."""
         n = len(poses)
+
+        def here(i: int):  # on this thread: the scratch buffer, or fresh arrays for the window's own frame
+            pos, q, t_us = poses[i]
+            return self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if final_fresh and i == n - 1 else self._scratch)
+
         if self._pool is None or n == 1:
-            for i, (pos, q, t_us) in enumerate(poses, 1):
-                fresh = final_fresh and i == n
-                yield self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if fresh else self._scratch)
+            for i in range(n):
+                yield here(i)
             return
-        every = self.cfg.render_threads + 1
-        mine = [i % every == every - 1 for i in range(n)]
-        queued = deque(i for i in range(n) if not mine[i])
+        every = self.cfg.render_threads + 1  # this thread's share: frames every − 1, 2·every − 1, ...
+        queued = deque(i for i in range(n) if i % every != every - 1)
         ahead = 2 * (self.cfg.render_threads - 1)
         futures: deque = deque()
-        ring = self._ring  # ahead + 1 kept buffers: a pool frame's is reused only after it was consumed
-        submitted = [0]
+        slots = itertools.cycle(self._ring)  # ahead + 1 kept buffers: one is reused only after it was consumed
 
         def top_up() -> None:
             while queued and len(futures) < ahead:
                 i = queued.popleft()
                 pos, q, t_us = poses[i]
-                out = None if final_fresh and i == n - 1 else ring[submitted[0] % len(ring)]
-                submitted[0] += 1
+                out = None if final_fresh and i == n - 1 else next(slots)
                 futures.append((i, self._pool.submit(self.renderer.render, scene, pos, q, t_us * 1e-6, out)))
 
         try:
-            for i, (pos, q, t_us) in enumerate(poses):
+            for i in range(n):
                 top_up()
-                if mine[i]:
-                    fresh = final_fresh and i == n - 1
-                    yield self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if fresh else self._scratch)
+                if i % every == every - 1:
+                    yield here(i)
                 else:
                     j, future = futures.popleft()
                     assert j == i

@@ -78,10 +78,11 @@ def main() -> int:
         x, obstacles, v = cat(a.channel), cat("obstacles"), cat("meta")[:, 3].copy()
         if size != manifest.image_size_px:
             x = np.stack([cv2.resize(f.astype(np.float32), (size, size), interpolation=cv2.INTER_AREA) for f in x])
-        return x, obstacles, v, path_clearance_m(obstacles, v, headings, a.horizon) < a.clearance
+        return x, obstacles, v, path_clearance_m(obstacles, v, headings, a.horizon)  # (N, K) m
 
-    x_tr, _, _, y_tr = split(train_names)
-    x_va, obs_va, v_va, y_va = split(val_names)
+    x_tr, _, _, clear_tr = split(train_names)
+    x_va, obs_va, v_va, clear_va = split(val_names)
+    y_tr, y_va = clear_tr < a.clearance, clear_va < a.clearance
     print(f"{len(x_tr)} training and {len(x_va)} validation samples ({len(val_names)} flights), {size} px {a.channel}")
     net = Probe(size, len(headings))
     opt = torch.optim.AdamW(net.parameters(), lr=1e-3)
@@ -114,7 +115,7 @@ def main() -> int:
     for k, h in enumerate(headings.tolist()):
         print(f"{h:+13.2f}   {np.mean(pred[:, k] == y_va[:, k]):8.3f}   {base[k]:14.3f}")
     mid = len(headings) // 2
-    d = path_clearance_m(obs_va, v_va, headings[mid:mid + 1], a.horizon)[:, 0]
+    d = clear_va[:, mid]
     print(f"straight heading, predicted blocked by the path's clearance (blocked: < {a.clearance} m):")
     for lo, hi in ((-np.inf, 0.0), (0.0, 0.15), (0.15, 0.3), (0.3, 0.45), (0.45, 0.7), (0.7, 1.5), (1.5, np.inf)):
         s = (d > lo) & (d <= hi) if np.isfinite(lo) else d <= hi

@@ -65,10 +65,8 @@ def timed(call, n: int, period_s: float) -> dict[str, float]:
     return _percentiles(spans)
 
 
-def onnx_floor(model: Path, n: int) -> dict[str, dict[str, float]]:
-    from policy.runtime import OnnxPolicyRuntime
-
-    rt = OnnxPolicyRuntime(model)
+def onnx_floor(rt, n: int) -> dict[str, dict[str, float]]:
+    """``rt``: a :class:`policy.runtime.OnnxPolicyRuntime`."""
     rng = np.random.default_rng(0)
     s = rt.image_size_px
     depth = rng.random((3, s, s), dtype=np.float32)
@@ -168,11 +166,14 @@ def zenoh_floor(port: int, n: int, payload_bytes: int) -> dict[str, float]:
 
 
 def frame_payload_bytes(size_px: int) -> int:
-    """Bytes of one encoded perception frame of ``size_px`` (perception.msgs: the header,
-    float16 depth, the BEM packed 8 pixels a byte)."""
-    from perception.msgs import FRAME_HEADER
+    """Bytes of one encoded perception frame of ``size_px``: an empty frame through
+    :meth:`perception.msgs.PerceptionFrame.encode` itself."""
+    from perception.msgs import PerceptionFrame
 
-    return FRAME_HEADER.size + 2 * size_px * size_px + (size_px * size_px + 7) // 8
+    blank = np.zeros((size_px, size_px), np.float32)
+    return len(PerceptionFrame.from_network_input(0, 0, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), blank, blank,
+                                                  width_px=1, height_px=1, n_subframes=0, depth_min_m=0.1,
+                                                  depth_max_m=20.0).encode())
 
 
 def measure(model: Path, scene: str, n: int, port: int) -> dict:
@@ -180,10 +181,11 @@ def measure(model: Path, scene: str, n: int, port: int) -> dict:
     from policy.runtime import OnnxPolicyRuntime
     from sitl.msgs import STATE_STRUCT
 
-    payload = frame_payload_bytes(OnnxPolicyRuntime(model).image_size_px)
+    rt = OnnxPolicyRuntime(model)
+    payload = frame_payload_bytes(rt.image_size_px)
     state_hop = zenoh_floor(port, n, STATE_STRUCT.size)
     hop = zenoh_floor(port, n, payload)
-    onnx = onnx_floor(model, n)
+    onnx = onnx_floor(rt, n)
     render = render_floor(scene, n)
     chain = state_hop["p50_ms"] + hop["p50_ms"] + onnx["paced"]["p50_ms"] + render["paced"]["p50_ms"]
     return {"zenoh_state_hop": state_hop, "zenoh_hop": hop, "onnx": onnx, "render": render,

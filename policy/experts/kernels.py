@@ -346,7 +346,7 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
         pp[u], vv[u], du[u], cu[u] = p, v0, d[uniq[u]], check[uniq[u]]
     tau, pos, pu = np.empty((U, J + 1)), np.empty((U, J + 1, 3)), np.empty((U, J))
     response_paths(pp, vv, du, cu, pspeed, prm[P_DELAY], prm[P_TAU], prm[P_AMAX], prm[P_VZ_UP], prm[P_VZ_DN],
-           prm[P_SEGMENT] > 0, tau, pos)
+                   prm[P_SEGMENT] > 0, tau, pos)
     lx = (t_s + tau) / prm[P_DYN_DT]
     if len(dr):
         rows = int(math.floor(lx.max() + 1e-9)) + 2

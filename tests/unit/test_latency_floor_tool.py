@@ -5,6 +5,7 @@ reaches the other process and is counted once, and that the payload is a real fr
 """
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -14,7 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
 
 import latency_floor  # noqa: E402
 
-from perception.msgs import PerceptionFrame  # noqa: E402
+from perception.msgs import FRAME_HEADER, PerceptionFrame  # noqa: E402
 
 
 def test_that_the_payload_is_the_size_of_an_encoded_frame():
@@ -24,6 +25,8 @@ def test_that_the_payload_is_the_size_of_an_encoded_frame():
                                                    width_px=320, height_px=240, n_subframes=4,
                                                    depth_min_m=0.1, depth_max_m=20.0)
         assert latency_floor.frame_payload_bytes(s) == len(frame.encode())
+        # and that is the wire layout of perception.msgs: header, float16 depth, BEM 8 pixels a byte
+        assert len(frame.encode()) == FRAME_HEADER.size + 2 * s * s + math.ceil(s * s / 8)
 
 
 def test_that_every_zenoh_sample_reaches_the_other_process_once():
