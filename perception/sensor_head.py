@@ -10,8 +10,8 @@ the events are only counted (no event list is built), which is the fast path; as
 ``keep_events=True`` to get them.
 
 Buffers: the intermediate sub-frames are rendered into one scratch frame owned by the head
-(with render threads, also into a small ring of kept frames: one per frame in flight, plus
-the one the event model is reading); the last
+(with render threads, into a small ring of kept frames instead: the one the event model is
+reading, plus two ahead per render thread); the last
 one (the control instant) into fresh arrays, so a :class:`SensorOutput` stays valid after the
 next window.
 
@@ -26,8 +26,7 @@ rendering by 4× but its BEM, upsampled, cannot agree pixel for pixel with a nat
 """
 from __future__ import annotations
 
-import itertools
-from collections import deque
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -57,11 +56,12 @@ class SensorHeadConfig:
     # threads rendering a span's sub-frames, the calling thread included (the render kernels
     # release the GIL; events stay in order on the calling thread, so the output is the same
     # for any count, tested). 1: render in the calling thread only. n > 1: n − 1 pool threads
-    # render ahead and the calling thread renders every (n + 1)-th sub-frame besides feeding
-    # the event model. Why (session 13): before, n pool threads rendered every sub-frame while
-    # the calling thread only fed events and waited, three busy threads on two cores; a
-    # 9-sub-frame lockstep window alone took 10.5 ms that way with 2 pool threads, 9.5 ms with
-    # this split on 2 threads, 12.9 ms on one (a development timing script).
+    # and the calling thread share the sub-frames out by demand (_render_in_order): the calling
+    # thread feeds the event model and renders whenever the next frame it needs is not ready.
+    # Lockstep windows of the static course at 5 m/s, 18.7 sub-frames each (a development
+    # timing script, 150 windows, run three times alternated, session 14): 2 threads 11.6 /
+    # 12.2 / 11.8 ms per window by demand, 13.9 / 13.7 / 18.7 ms with session 13's fixed
+    # share (the calling thread every third frame); 3 threads by demand 13.5-13.9 ms.
     render_threads: int = 1
 
     def __post_init__(self) -> None:
@@ -88,6 +88,66 @@ def _cam_motion(state: VehicleState) -> tuple[np.ndarray, np.ndarray]:
     return R_CAM_FROM_BODY @ (r_ned_frd.T @ vel), R_CAM_FROM_BODY @ rates
 
 
+class _FrameShare:
+    """The frames of one span shared out among render threads (SensorHead._render_in_order):
+    indices are taken in order, at most ``slots`` ahead of the oldest frame not yet consumed
+    (frame i renders into ring slot i % slots). A render thread's error is raised in the
+    consumer, which never waits forever on a frame that will not come."""
+
+    def __init__(self, n: int, slots: int) -> None:
+        self.frames: list = [None] * n
+        self._n, self._slots = n, slots
+        self._next = 0  # the next index to take
+        self._free_below = 0  # frames below this one are consumed: their slots are free
+        self._stopped = False
+        self._error: BaseException | None = None
+        self._cv = threading.Condition()
+
+    def _open(self) -> bool:
+        return self._next < self._n and self._next < self._free_below + self._slots
+
+    def take(self, wait: bool) -> int | None:
+        """The next frame's index for the caller to render, or None: none left, stopped, or
+        (``wait=False``) every slot in use."""
+        with self._cv:
+            while wait and not self._open() and self._next < self._n and not self._stopped:
+                self._cv.wait()
+            if self._stopped or not self._open():
+                return None
+            self._next += 1
+            return self._next - 1
+
+    def put(self, i: int, frame) -> None:
+        with self._cv:
+            self.frames[i] = frame
+            self._cv.notify_all()
+
+    def fail(self, error: BaseException) -> None:
+        with self._cv:
+            self._error = error
+            self._cv.notify_all()
+
+    def ready(self, i: int) -> bool:
+        return self.frames[i] is not None
+
+    def wait_for(self, i: int) -> None:
+        with self._cv:
+            while self.frames[i] is None:
+                if self._error is not None:
+                    raise RuntimeError(f"a render thread failed on sub-frame {i}") from self._error
+                self._cv.wait()
+
+    def consumed(self, i: int) -> None:
+        with self._cv:
+            self._free_below = i + 1
+            self._cv.notify_all()
+
+    def stop(self) -> None:
+        with self._cv:
+            self._stopped = True
+            self._cv.notify_all()
+
+
 class SensorHead:
     def __init__(self, cfg: SensorHeadConfig = SensorHeadConfig()) -> None:
         self.cfg = cfg
@@ -104,9 +164,9 @@ class SensorHead:
         self._pending_events: list[np.ndarray] = []
         self._pool = (ThreadPoolExecutor(cfg.render_threads - 1, thread_name_prefix="render")
                       if cfg.render_threads > 1 else None)
-        # the pool's frames render into kept buffers (a fresh 320×240 frame per sub-frame is
-        # ~0.9 MB of new pages each time): 2 in flight per pool thread, plus the one consumed
-        self._ring = [self.renderer.new_frame() for _ in range(2 * (cfg.render_threads - 1) + 1)] if self._pool else []
+        # with a pool, every sub-frame renders into a kept buffer (a fresh 320×240 frame per
+        # sub-frame is ~0.9 MB of new pages each time): the one consumed, plus 2 ahead per thread
+        self._ring = [self.renderer.new_frame() for _ in range(2 * cfg.render_threads + 1)] if self._pool else []
 
     def close(self) -> None:
         """Stop the render threads (if any)."""
@@ -195,47 +255,53 @@ class SensorHead:
     def _render_in_order(self, scene: Scene, poses: list, final_fresh: bool):
         """The span's frames in time order. Here: rendered into the scratch buffer (the last
         into a fresh one when it is the window's). With a pool (``render_threads`` > 1), the
-        pool renders all but every (render_threads + 1)-th frame, up to 2 per pool thread ahead,
-        each into its own buffer, and this thread renders those while the event model consumes
-        the frames in order (the share that keeps both busy when an event step costs about a
-        third of a render, as at 320×240)."""
+        frames are shared out as they come: every render thread, this one included, takes the
+        next frame not yet taken, into the ring slot of its index, at most ``len(ring) − 1``
+        ahead of the frame the event model is consuming; this thread takes one whenever the
+        frame it must hand over next is not ready yet, and otherwise feeds the event model.
+        Why (session 14): with a fixed share (this thread every third frame) the pool thread
+        was the bottleneck of a lockstep window (11.8 of 15.6 ms busy, this thread waiting
+        3.6 ms for it); sharing by demand keeps both threads busy whatever the event model's
+        cost relative to a render."""
         n = len(poses)
 
-        def here(i: int):  # on this thread: the scratch buffer, or fresh arrays for the window's own frame
+        def render(i: int, out):
             pos, q, t_us = poses[i]
-            return self.renderer.render(scene, pos, q, t_us * 1e-6, out=None if final_fresh and i == n - 1 else self._scratch)
+            return self.renderer.render(scene, pos, q, t_us * 1e-6, out=out)
 
         if self._pool is None or n == 1:
             for i in range(n):
-                yield here(i)
+                yield render(i, None if final_fresh and i == n - 1 else self._scratch)
             return
-        every = self.cfg.render_threads + 1  # this thread's share: frames every − 1, 2·every − 1, ...
-        queued = deque(i for i in range(n) if i % every != every - 1)
-        ahead = 2 * (self.cfg.render_threads - 1)
-        futures: deque = deque()
-        slots = itertools.cycle(self._ring)  # ahead + 1 kept buffers: one is reused only after it was consumed
+        ring = self._ring
+        share = _FrameShare(n, len(ring))
 
-        def top_up() -> None:
-            while queued and len(futures) < ahead:
-                i = queued.popleft()
-                pos, q, t_us = poses[i]
-                out = None if final_fresh and i == n - 1 else next(slots)
-                futures.append((i, self._pool.submit(self.renderer.render, scene, pos, q, t_us * 1e-6, out)))
+        def out_for(i: int):
+            return None if final_fresh and i == n - 1 else ring[i % len(ring)]
 
+        def worker() -> None:
+            try:
+                while (i := share.take(wait=True)) is not None:
+                    share.put(i, render(i, out_for(i)))
+            except BaseException as e:
+                share.fail(e)
+                raise
+
+        workers = [self._pool.submit(worker) for _ in range(self.cfg.render_threads - 1)]
         try:
             for i in range(n):
-                top_up()
-                if i % every == every - 1:
-                    yield here(i)
-                else:
-                    j, future = futures.popleft()
-                    assert j == i
-                    frame = future.result()
-                    top_up()  # the pool keeps rendering while the event model takes this frame
-                    yield frame
+                while not share.ready(i):
+                    j = share.take(wait=False)
+                    if j is None:
+                        share.wait_for(i)
+                        break
+                    share.put(j, render(j, out_for(j)))
+                yield share.frames[i]
+                share.consumed(i)
         finally:  # a span abandoned half-way (an error downstream): no render may outlive it in the ring
-            for _, future in futures:
-                future.cancel() or future.exception()
+            share.stop()
+            for w in workers:
+                w.exception()  # waits; a render thread's error was raised by wait_for
 
     def advance(self, scene: Scene, state: VehicleState, *, keep_events: bool = False,
                 n_subframes: int | None = None) -> int:

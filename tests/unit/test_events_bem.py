@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -302,3 +303,44 @@ def test_that_a_state_too_close_to_the_last_rendered_one_is_skipped_by_advance()
     assert out.n_subframes == 1 and out.t_us == 33_333
     head.reset(scene, state(0, 15.0))
     assert head.due(state(10_000, 15.0)) and head.advance(scene, state(10_000, 15.0)) >= 1
+
+
+def test_that_the_frame_share_keeps_its_slots_and_raises_a_render_threads_error():
+    from perception.sensor_head import _FrameShare
+
+    share = _FrameShare(6, 3)
+    assert [share.take(wait=False) for _ in range(4)] == [0, 1, 2, None]  # 3 slots: frames 0-2 in flight
+    share.put(1, "f1")
+    assert share.ready(1) and not share.ready(0)
+    share.consumed(0)  # frame 0's slot is free again: frame 3 may render into it
+    assert share.take(wait=False) == 3 and share.take(wait=False) is None
+    share.fail(ValueError("boom"))
+    with pytest.raises(RuntimeError, match="sub-frame 2") as err:
+        share.wait_for(2)
+    assert isinstance(err.value.__cause__, ValueError)
+    share.stop()
+    assert share.take(wait=True) is None  # stopped: a waiting render thread is let go
+
+
+def test_that_a_failing_render_thread_fails_the_window_instead_of_hanging_it():
+    # the calling thread's first render waits until a pool thread has failed, so the error is
+    # certain to reach a frame the event model needs; the head must raise it and join the pool
+    scene = generate_scene("static", 3)
+    head = SensorHead(SensorHeadConfig(camera=CameraConfig(96, 72), render_threads=2))
+    st = lambda t_us: VehicleState(t_us=t_us, pos_ned_m=(2.0 + 5 * t_us * 1e-6, 0.0, -2.0), vel_ned_m_s=(5.0, 0, 0),
+                                   q_frd_to_ned=(1.0, 0, 0, 0), rates_frd_rad_s=(0, 0, 0))
+    head.reset(scene, st(0))
+    render, failed = head.renderer.render, threading.Event()
+
+    def flaky(*a, **k):
+        if threading.current_thread() is threading.main_thread():
+            assert failed.wait(10.0), "no pool thread rendered"
+            return render(*a, **k)
+        failed.set()
+        raise MemoryError("render thread out of memory")
+
+    head.renderer.render = flaky
+    with pytest.raises(RuntimeError, match="render thread failed") as err:
+        head.window(scene, st(33_333), n_subframes=8)
+    assert isinstance(err.value.__cause__, MemoryError)
+    head.close()
