@@ -65,9 +65,15 @@ def network_input(
         raise ValueError(f"need 0 < depth_min_m < depth_max_m, got {depth_min_m}..{depth_max_m}")
     if size_px < 1:
         raise ValueError(f"size_px must be >= 1, got {size_px}")
-    d = np.clip(np.nan_to_num(depth_m.astype(np.float32), nan=depth_max_m), depth_min_m, depth_max_m)
+    # the clip, NaN as far (depth_max_m) and ±inf to the nearer bound: fmin/fmax return the
+    # operand that is not NaN, so this is clip(nan_to_num(d, nan=max), min, max) in two
+    # in-place passes (session 14: 61 µs instead of 127 µs at 320×240, timeit, min of 5;
+    # on the frame-to-setpoint path)
+    d = depth_m.astype(np.float32)  # a copy: the caller's depth is left alone
+    np.fmin(d, np.float32(depth_max_m), out=d)
+    np.fmax(d, np.float32(depth_min_m), out=d)
     d = cv2.resize(d, (size_px, size_px), interpolation=cv2.INTER_AREA)
     d = np.clip((d - np.float32(depth_min_m)) * np.float32(1.0 / (depth_max_m - depth_min_m)), 0.0, 1.0)
     b = cv2.resize((bem != 0).astype(np.uint8), (size_px, size_px), interpolation=cv2.INTER_NEAREST)
-    return (np.repeat(d[None], 3, axis=0).astype(np.float32),
+    return (np.repeat(d[None].astype(np.float32, copy=False), 3, axis=0),
             np.repeat(b[None].astype(np.float32), 3, axis=0))

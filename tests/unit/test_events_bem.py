@@ -176,6 +176,17 @@ def test_that_network_input_is_3x224x224_normalised_by_the_clip_range():
         network_input(np.zeros((2, 2, 2)), bem)
 
 
+def test_that_network_input_reads_nan_as_far_and_clips_infinities_and_keeps_the_callers_depth():
+    depth = np.full((240, 320), 5.0, np.float32)
+    depth[:120, :160], depth[:120, 160:], depth[120:, :160] = np.nan, np.inf, -np.inf
+    kept = depth.copy()
+    d, _ = network_input(depth, np.zeros((240, 320), np.uint8), depth_min_m=0.1, depth_max_m=20.0, size_px=32)
+    assert np.all(d[:, :16, :16] == 1.0) and np.all(d[:, :16, 16:] == 1.0)  # NaN and +inf: as far as the clip
+    assert np.allclose(d[:, 16:, :16], 0.0, atol=1e-6)  # -inf: the near bound
+    assert np.allclose(d[:, 16:, 16:], (5.0 - 0.1) / 19.9, atol=1e-6)
+    assert np.array_equal(depth, kept, equal_nan=True)
+
+
 def test_that_subframes_bound_the_pixel_motion():
     cam = CameraConfig()
     # Pure pan at 1 rad/s: the image centre moves f px/s, the corners more; the bound covers it.
