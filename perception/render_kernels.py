@@ -322,16 +322,15 @@ def render_frame(rnc, o, sph_c_cam, sph_c_ned, sph_r, cyl_xy, cyl_r, cyl_h, base
            inv_norm32, zbuf, ids, depth_out, gray_out)
 
 
-# Rows of the per-pixel parameter block of _shade (one image row at a time).
-_T, _INN, _OX, _OY, _OZ, _IR, _IRZ, _BASE, _G = range(9)
-_NPAR = 7  # per-object parameters (rows _OX.._G), the table's rows
+_NPAR = 7  # per-object shading parameters, the rows of _object_table
+_RUN_PX = 24  # _shade: a row whose runs of equal object id average this long is shaded run by run
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _object_table(o, sph_c_ned, sph_r, cyl_xy, cyl_r, base, tex):
-    """(7, 1 + N + M) float32 per-object shading parameters, the rows _OX.._G of the block;
+    """(7, 1 + N + M) float32 per-object shading parameters (rows: ox, oy, oz, 1/r, 1/r_z, base, g);
     column 0 is the ground (id −1): offset of the local origin from the camera, 1/r for the
-    horizontal and vertical normal components, base gray, ground flag."""
+    horizontal and vertical normal components, base gray, ground flag g."""
     n, m = len(sph_r), len(cyl_r)
     tab = np.zeros((_NPAR, 1 + n + m), np.float32)
     tab[0, 0], tab[1, 0], tab[2, 0] = -o[0], -o[1], -o[2]  # ground: l = the world hit point
@@ -352,77 +351,100 @@ def _object_table(o, sph_c_ned, sph_r, cyl_xy, cyl_r, base, tex):
     return tab
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _texel(x, t, inn, ox, oy, oz, ir, irz, bse, g, e1x, e1y, e1z, bx, by, bz, ko, kg, amp_o, amp_g, sky_h, sky_z,
+           fog_start, inv_fog, sx, sy, sz, f):
+    """The texture formula of one pixel (:func:`perception.texture.shade`), branch-free: the
+    gray value. Ray d = x·e1 + b (camera-z 1), hit at z-depth ``t`` (inf: sky), ``inn`` = 1/|d|,
+    the object's parameters ``ox``..``g`` (a column of :func:`_object_table`)."""
+    one, zero = np.float32(1.0), np.float32(0.0)
+    f32 = np.float32
+    k = ko + g * (kg - ko)
+    dz = x * e1z + bz
+    sky = t == f32(np.inf)
+    tt = zero if sky else t
+    sin_down = dz * inn
+    lx = tt * (x * e1x + bx) - ox
+    ly = tt * (x * e1y + by) - oy
+    lz = tt * dz - oz
+    # Footprint: range / f, for the ground divided by the sine of the depression.
+    graze = max(sin_down, f32(1e-3)) * g + (one - g)
+    foot = tt / (inn * f * graze)
+    pat = _tri(lx * k) * _tri(ly * k) * _tri(lz * k)
+    pat += f32(0.5) * _tri((lx * f32(0.6) + ly * f32(0.8) + lz * f32(0.3)) * (k * f32(2.7)))
+    fade = min(max(one - foot * (k + k), zero), one) * (amp_o + g * (amp_g - amp_o))
+    ndots = (lx * ir) * sx + (ly * ir) * sy + (lz * irz - g) * sz
+    light = f32(0.45) + f32(0.55) * max(ndots, zero)
+    val = bse * (one + fade * pat) * light
+    fogf = min(max((tt - fog_start) * inv_fog, zero), one)
+    val += fogf * (sky_h - val)
+    return (sky_h - (sky_z - sky_h) * sin_down) if sky else val
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _shade(rnc, o, sph_c_ned, sph_r, cyl_xy, cyl_r, base, tex, fx, depth_min, depth_max, xr32, yr,
            inv_norm32, zbuf, ids, depth_out, gray_out):
-    """Shade every pixel. Per row: copy the z-depths and 1/|d|, fill the parameter rows with the
-    ground's (vectorised), overwrite the obstacle pixels with their object's parameters
-    (scalar: the store-bound part), then the branch-free texture formula, which LLVM
-    vectorises (SIMD). A gather per pixel inside the formula is slower on x86."""
+    """Shade every pixel with :func:`_texel` and clip the depth, one row at a time, in one of two
+    ways (both vectorised by LLVM, the same values bit for bit):
+    - a row of long runs of equal object id: run by run, the object's parameters as scalars
+      over the run's views (indexed from 0);
+    - a row of short runs (thin trunks): the parameters stored per pixel into a row block
+      first (scalar stores), then one pass of the formula over the row.
+    Why (session 14, development timings of one 320×240 frame at x = 10 m, best of 5 × 200):
+    the block alone cost 0.285 ms of shading per frame in the static course (runs of 31 px
+    on average); run by run 0.242 ms, but slower in the forest's narrow runs (whole frames
+    0.74 ms against 0.60). Chosen per row (``_RUN_PX`` = 24; 16 and 32 within noise), whole
+    frames take 0.40-0.42 ms instead of 0.49-0.50 in the static course and 0.60 as before in
+    the forest. The frames are the same bit for bit (300 random poses in six scenes against
+    the previous kernel).
+    """
     h, w = depth_out.shape
     f32 = np.float32
     tab = _object_table(o, sph_c_ned, sph_r, cyl_xy, cyl_r, base, tex)
-    blk = np.empty((_OX + _NPAR, w), np.float32)
-    e1 = (f32(rnc[0, 0]), f32(rnc[1, 0]), f32(rnc[2, 0]))
+    blk = np.empty((_NPAR, w), np.float32)
+    e1x, e1y, e1z = f32(rnc[0, 0]), f32(rnc[1, 0]), f32(rnc[2, 0])
     ko, kg, amp_o, amp_g = f32(tex[4]), f32(tex[2]), f32(tex[3]), f32(tex[1])
+    sky_h, sky_z, fog_start, inv_fog = f32(tex[5]), f32(tex[6]), f32(tex[7]), f32(tex[8])
+    sx, sy, sz, f, dmin32, dmax32 = f32(tex[9]), f32(tex[10]), f32(tex[11]), f32(fx), f32(depth_min), f32(depth_max)
     for v in range(h):
         y = yr[v]
-        b = (f32(y * rnc[0, 1] + rnc[0, 2]), f32(y * rnc[1, 1] + rnc[1, 2]), f32(y * rnc[2, 1] + rnc[2, 2]))
+        bx, by, bz = f32(y * rnc[0, 1] + rnc[0, 2]), f32(y * rnc[1, 1] + rnc[1, 2]), f32(y * rnc[2, 1] + rnc[2, 2])
         row = v * w
-        blk[_T, :] = zbuf[row:row + w]
-        blk[_INN, :] = inv_norm32[row:row + w]
-        for r in range(_NPAR):
-            blk[_OX + r, :] = tab[r, 0]
-        jp = -1
-        p0 = p1 = p2 = p3 = p4 = p5 = p6 = f32(0.0)
+        js = ids[row:row + w]
+        ts, inns, gray, depth = zbuf[row:row + w], inv_norm32[row:row + w], gray_out[v], depth_out[v]
+        changes = 0
+        for u in range(1, w):
+            changes += js[u] != js[u - 1]
+        if (changes + 1) * _RUN_PX <= w:
+            u0 = 0
+            while u0 < w:
+                j = js[u0]
+                u1 = u0 + 1
+                while u1 < w and js[u1] == j:
+                    u1 += 1
+                c = j + 1
+                ox, oy, oz, ir, irz, bse, g = tab[0, c], tab[1, c], tab[2, c], tab[3, c], tab[4, c], tab[5, c], tab[6, c]
+                rt, ri, rx, rg = ts[u0:u1], inns[u0:u1], xr32[u0:u1], gray[u0:u1]
+                for u in range(u1 - u0):
+                    rg[u] = _texel(rx[u], rt[u], ri[u], ox, oy, oz, ir, irz, bse, g, e1x, e1y, e1z, bx, by, bz, ko, kg,
+                                   amp_o, amp_g, sky_h, sky_z, fog_start, inv_fog, sx, sy, sz, f)
+                u0 = u1
+        else:
+            for r in range(_NPAR):
+                blk[r, :] = tab[r, 0]
+            jp = -1
+            p0 = p1 = p2 = p3 = p4 = p5 = p6 = f32(0.0)
+            for u in range(w):
+                j = js[u] + 1
+                if j == 0:
+                    continue
+                if j != jp:
+                    jp = j
+                    p0, p1, p2, p3, p4, p5, p6 = tab[0, j], tab[1, j], tab[2, j], tab[3, j], tab[4, j], tab[5, j], tab[6, j]
+                blk[0, u], blk[1, u], blk[2, u], blk[3, u], blk[4, u], blk[5, u], blk[6, u] = p0, p1, p2, p3, p4, p5, p6
+            for u in range(w):
+                gray[u] = _texel(xr32[u], ts[u], inns[u], blk[0, u], blk[1, u], blk[2, u], blk[3, u], blk[4, u],
+                                 blk[5, u], blk[6, u], e1x, e1y, e1z, bx, by, bz, ko, kg, amp_o, amp_g, sky_h, sky_z,
+                                 fog_start, inv_fog, sx, sy, sz, f)
         for u in range(w):
-            j = ids[row + u] + 1
-            if j == 0:
-                continue
-            if j != jp:
-                jp = j
-                p0, p1, p2, p3, p4, p5, p6 = tab[0, j], tab[1, j], tab[2, j], tab[3, j], tab[4, j], tab[5, j], tab[6, j]
-            blk[_OX, u] = p0
-            blk[_OX + 1, u] = p1
-            blk[_OX + 2, u] = p2
-            blk[_OX + 3, u] = p3
-            blk[_OX + 4, u] = p4
-            blk[_OX + 5, u] = p5
-            blk[_OX + 6, u] = p6
-        _shade_row(w, blk, xr32, e1[0], e1[1], e1[2], b[0], b[1], b[2], ko, kg, amp_o, amp_g, f32(tex[5]),
-                   f32(tex[6]), f32(tex[7]), f32(tex[8]), f32(tex[9]), f32(tex[10]), f32(tex[11]), f32(fx),
-                   f32(depth_min), f32(depth_max), gray_out[v], depth_out[v])
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _shade_row(n, blk, xr32, e1x, e1y, e1z, bx, by, bz, ko, kg, amp_o, amp_g, sky_h, sky_z, fog_start,
-               inv_fog, sx, sy, sz, f, dmin32, dmax32, gray, depth):
-    """The texture formula over one row (branch-free: vectorises). Ray d = x·e1 + b, camera-z 1."""
-    one, zero = np.float32(1.0), np.float32(0.0)
-    f32 = np.float32
-    for u in range(n):
-        x = xr32[u]
-        t, inn = blk[_T, u], blk[_INN, u]
-        dz = x * e1z + bz
-        sky = t == f32(np.inf)
-        tt = zero if sky else t
-        sin_down = dz * inn
-        lx = tt * (x * e1x + bx) - blk[_OX, u]
-        ly = tt * (x * e1y + by) - blk[_OY, u]
-        lz = tt * dz - blk[_OZ, u]
-        g = blk[_G, u]
-        k = ko + g * (kg - ko)
-        # Footprint: range / f, for the ground divided by the sine of the depression.
-        graze = max(sin_down, f32(1e-3)) * g + (one - g)
-        foot = tt / (inn * f * graze)
-        pat = _tri(lx * k) * _tri(ly * k) * _tri(lz * k)
-        pat += f32(0.5) * _tri((lx * f32(0.6) + ly * f32(0.8) + lz * f32(0.3)) * (k * f32(2.7)))
-        fade = min(max(one - foot * (k + k), zero), one) * (amp_o + g * (amp_g - amp_o))
-        ir = blk[_IR, u]
-        ndots = (lx * ir) * sx + (ly * ir) * sy + (lz * blk[_IRZ, u] - g) * sz
-        light = f32(0.45) + f32(0.55) * max(ndots, zero)
-        val = blk[_BASE, u] * (one + fade * pat) * light
-        fogf = min(max((tt - fog_start) * inv_fog, zero), one)
-        val += fogf * (sky_h - val)
-        gray[u] = (sky_h - (sky_z - sky_h) * sin_down) if sky else val
-        depth[u] = min(max(t, dmin32), dmax32)
+            depth[u] = min(max(ts[u], dmin32), dmax32)
