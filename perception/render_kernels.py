@@ -17,7 +17,8 @@ caller-owned buffers (no temporaries), compiled with ``@njit(cache=True, nogil=T
 Z-test: a candidate replaces the stored hit when it is strictly nearer, or equally near and
 the stored hit is the ground; with obstacles visited in increasing id order this is exactly
 the numpy reference's ``min((t, id))`` rule (nearest wins, the lower id on an exact tie).
-Geometry is evaluated in float64 per pixel and stored as float32; shading is float64. Results
+Geometry is evaluated in float64 per pixel (the exact sphere row spans in float32, as the
+numpy reference) and stored as float32; shading is float32. Results
 agree with the numpy reference to float32 rounding (silhouette pixels whose centre ray grazes
 an obstacle may flip either way; see tests/unit/test_render_kernels.py).
 

@@ -90,9 +90,10 @@ def _cam_motion(state: VehicleState) -> tuple[np.ndarray, np.ndarray]:
 
 class _FrameShare:
     """The frames of one span shared out among render threads (SensorHead._render_in_order):
-    indices are taken in order, at most ``slots`` ahead of the oldest frame not yet consumed
-    (frame i renders into ring slot i % slots). A render thread's error is raised in the
-    consumer, which never waits forever on a frame that will not come."""
+    indices are taken in order, below the oldest frame not yet consumed plus ``slots`` (frame
+    i renders into ring slot i % slots, so at most ``slots − 1`` ahead of the one being read).
+    A render thread's error stops the taking and is raised in the consumer, which never waits
+    forever on a frame that will not come."""
 
     def __init__(self, n: int, slots: int) -> None:
         self.frames: list = [None] * n
@@ -100,7 +101,7 @@ class _FrameShare:
         self._next = 0  # the next index to take
         self._free_below = 0  # frames below this one are consumed: their slots are free
         self._stopped = False
-        self._error: BaseException | None = None
+        self._error: tuple[int, BaseException] | None = None  # (the sub-frame, the render thread's error)
         self._cv = threading.Condition()
 
     def _open(self) -> bool:
@@ -110,9 +111,9 @@ class _FrameShare:
         """The next frame's index for the caller to render, or None: none left, stopped, or
         (``wait=False``) every slot in use."""
         with self._cv:
-            while wait and not self._open() and self._next < self._n and not self._stopped:
+            while wait and not self._open() and self._next < self._n and not self._stopped and self._error is None:
                 self._cv.wait()
-            if self._stopped or not self._open():
+            if self._stopped or self._error is not None or not self._open():
                 return None
             self._next += 1
             return self._next - 1
@@ -122,9 +123,10 @@ class _FrameShare:
             self.frames[i] = frame
             self._cv.notify_all()
 
-    def fail(self, error: BaseException) -> None:
+    def fail(self, i: int, error: BaseException) -> None:
+        """Sub-frame ``i`` will not come: its render raised ``error``."""
         with self._cv:
-            self._error = error
+            self._error = (i, error)
             self._cv.notify_all()
 
     def ready(self, i: int) -> bool:
@@ -134,7 +136,8 @@ class _FrameShare:
         with self._cv:
             while self.frames[i] is None:
                 if self._error is not None:
-                    raise RuntimeError(f"a render thread failed on sub-frame {i}") from self._error
+                    j, e = self._error
+                    raise RuntimeError(f"a render thread failed on sub-frame {j}") from e
                 self._cv.wait()
 
     def consumed(self, i: int) -> None:
@@ -242,7 +245,8 @@ class SensorHead:
                                           state.q_frd_to_ned, dt_s, tau)
             poses.append((pos, q, a.t_us + tau * (state.t_us - a.t_us)))
         frame = None
-        for (_, _, t_us), frame in zip(poses, self._render_in_order(scene, poses, final_fresh)):
+        for i, frame in enumerate(self._render_in_order(scene, poses, final_fresh)):  # to its end: joins the pool
+            t_us = poses[i][2]
             ev = self.events.step(frame.gray, t_us, events=keep_events)
             if keep_events and ev is not None:
                 self._pending_events.append(ev)
@@ -280,15 +284,17 @@ class SensorHead:
             return None if final_fresh and i == n - 1 else ring[i % len(ring)]
 
         def worker() -> None:
+            i = -1
             try:
                 while (i := share.take(wait=True)) is not None:
                     share.put(i, render(i, out_for(i)))
             except BaseException as e:
-                share.fail(e)
+                share.fail(i, e)
                 raise
 
-        workers = [self._pool.submit(worker) for _ in range(self.cfg.render_threads - 1)]
+        workers = []
         try:
+            workers.extend(self._pool.submit(worker) for _ in range(self.cfg.render_threads - 1))
             for i in range(n):
                 while not share.ready(i):
                     j = share.take(wait=False)
@@ -298,10 +304,10 @@ class SensorHead:
                     share.put(j, render(j, out_for(j)))
                 yield share.frames[i]
                 share.consumed(i)
-        finally:  # a span abandoned half-way (an error downstream): no render may outlive it in the ring
+        finally:  # the span's end, or an error here or downstream: no render may outlive the span
             share.stop()
             for w in workers:
-                w.exception()  # waits; a render thread's error was raised by wait_for
+                w.exception()  # waits (an error that no consumed frame needed is dropped with the span)
 
     def advance(self, scene: Scene, state: VehicleState, *, keep_events: bool = False,
                 n_subframes: int | None = None) -> int:

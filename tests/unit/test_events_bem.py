@@ -238,7 +238,7 @@ def test_that_the_sensor_head_is_deterministic_and_windows_events():
 
 
 def test_that_render_threads_give_the_same_frames_and_events_as_one_thread():
-    # the pool threads render ahead and the calling thread renders its share; the event model
+    # the pool threads and the calling thread share the sub-frames by demand; the event model
     # consumes the sub-frames in order, so any thread count must give bit-identical windows (and
     # spans of 1 and of many sub-frames, the window's own frame a fresh array that later
     # windows leave alone: the comparison runs after all three)
@@ -325,8 +325,9 @@ def test_that_the_frame_share_keeps_its_slots_and_raises_a_render_threads_error(
     assert share.ready(1) and not share.ready(0)
     share.consumed(0)  # frame 0's slot is free again: frame 3 may render into it
     assert share.take(wait=False) == 3 and share.take(wait=False) is None
-    share.fail(ValueError("boom"))
-    with pytest.raises(RuntimeError, match="sub-frame 2") as err:
+    share.fail(1, ValueError("boom"))
+    assert share.take(wait=True) is None  # a failed span takes no more frames
+    with pytest.raises(RuntimeError, match="sub-frame 1") as err:
         share.wait_for(2)
     assert isinstance(err.value.__cause__, ValueError)
     share.stop()
