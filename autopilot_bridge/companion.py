@@ -17,6 +17,15 @@ while perception started, so the BEMs (and the flight of any model that reads ev
 on how fast the processes came up. Now the clock stands at t = 0 until perception's first frame,
 whatever order the processes are started in (tools/fly also starts the companion last).
 
+Shadow decisions: from take-off on, on each new frame that the policy does not fly (take-off,
+the OFFBOARD switch, a ground station's other mode when only flying in OFFBOARD, a stale-frame
+hold), the policy still runs once after the frame's setpoint went out, and its command is
+dropped: neither sent nor counted, and the flight's frame history is not touched. Why (session 14): idle through the take-off,
+the first decision in OFFBOARD was the slowest of each flight (8.3-12.0 ms frame-to-setpoint in
+four real-time flights of ``tools/bench companion``, against about 7.3 ms for the next ones),
+one sample per flight in the latency p99; the session, its memory arena and the caches are now
+warm when the policy takes over, as at every later decision.
+
 Safety (each with a STATUSTEXT and a log line):
 - frame older than ``max_frame_age_s`` on the autopilot's clock, a policy error or a
   NaN output -> zero-velocity hold setpoint at the course altitude;
@@ -62,6 +71,8 @@ class Companion:
         self.cfg = cfg
         self.runtime = OnnxPolicyRuntime(cfg.model)
         self.history = self.runtime.new_history()  # the model's frame history (policy.history), reset in FLY
+        self._shadow_history = self.runtime.new_history()  # the shadow decisions' own (docstring)
+        self._shadowed = (-1, -1)  # the last frame (seq, t_us) a shadow decision ran on
         self.link = link or AutopilotLink(cfg.mavlink_url, cfg.sysid, cfg.compid)
         self.frames = frames or LatestFrame(cfg.vehicle, cfg.zenoh_connect, cfg.zenoh_listen)
         self.phase = Phase.WAIT_HEALTH
@@ -120,6 +131,19 @@ class Companion:
             return None
         return vx, vy
 
+    def _shadow(self, frame) -> None:
+        """One dropped decision on ``frame`` before the policy flies (module docstring)."""
+        self._shadowed = (frame.seq, frame.t_us)
+        tel = self.link.tel
+        try:
+            feats = self.runtime.model_state(state_features(tel.vel_ned_m_s, tel.q_frd_to_ned, self.cfg.speed_m_s,
+                                                            -tel.pos_ned_m[2], self.cfg.course_alt_m, tel.pos_ned_m[1]))
+            self._shadow_history.reset()
+            depth, bem = self._shadow_history.stack(frame.t_us, frame.depth, frame.bem)
+            self.runtime.velocity_command(depth, bem, feats, self.cfg.speed_m_s)
+        except Exception as e:  # the same failure will hold the vehicle once the policy flies
+            log.debug("shadow decision failed: %s", e)
+
     def _hold(self, reason: str) -> None:
         if self._holding_reason != reason:
             self._holding_reason = reason
@@ -151,6 +175,8 @@ class Companion:
                 self._cmd_frame, self._cmd_vel = (frame.seq, frame.t_us), vel
                 timed = frame.arrival_s >= self._fly_since
         self.link.setpoint(frame.t_us // 1000, vel[0], vel[1], -self.cfg.course_alt_m)
+        if self.phase not in (Phase.WAIT_HEALTH, Phase.DONE) and (frame.seq, frame.t_us) not in (self._cmd_frame, self._shadowed):
+            self._shadow(frame)  # the policy did not fly this frame: keep it warm (module docstring)
         if timed:  # the policy ran on a frame that arrived while flying
             self.frame_to_setpoint_s.append(time.perf_counter() - frame.arrival_s)
             self.frame_to_loop_s.append(self._picked_s - frame.arrival_s)

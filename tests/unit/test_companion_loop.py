@@ -80,6 +80,29 @@ def test_that_the_policy_runs_once_per_frame_and_a_resend_repeats_its_command(mo
     assert len(comp.policy_wall_s) == 2 and all(0 < p <= t for p, t in zip(comp.policy_wall_s, comp.frame_to_setpoint_s))
 
 
+def test_that_frames_the_policy_does_not_fly_get_a_shadow_decision_whose_command_is_dropped(model):
+    # before the policy flies, each new frame still runs it once (warm for the first decision),
+    # after the hold setpoint; nothing of it is sent, counted or kept in the flight's history
+    link = _Link()
+    comp = Companion(CompanionConfig(model=model, speed_m_s=5.0), link=link, frames=_Frames())
+    comp._enter(Phase.PRE_OFFBOARD)
+    calls = []
+    run = comp.runtime.velocity_command
+    comp.runtime.velocity_command = lambda *a: calls.append(a[0]) or run(*a)
+    rng = np.random.default_rng(1)
+    f1, f2, f3 = _frame(1, 9_960_000, rng), _frame(2, 9_990_000, rng), _frame(3, 10_000_000, rng)
+    comp._send(time.monotonic(), f1)
+    comp._send(time.monotonic(), f1)  # a keep-alive resend: no second shadow decision
+    comp._send(time.monotonic(), f2)
+    assert len(calls) == 2 and calls[0] is f1.depth and calls[1] is f2.depth
+    assert [v[1:3] for v in link.sent] == [(0.0, 0.0)] * 3  # hold setpoints only
+    assert comp.decisions == 0 and comp.history.last_t_us is None and not comp.frame_to_setpoint_s
+    comp._enter(Phase.FLY)
+    comp._send(time.monotonic(), f3)  # the policy flies it: one call, no shadow besides
+    assert len(calls) == 3 and calls[2] is f3.depth and comp.decisions == 1
+    assert abs(np.hypot(*link.sent[-1][1:3]) - 5.0) < 1e-4
+
+
 class _Autopilot(_Link):
     """Healthy and ready, accepting every command (records them)."""
 
