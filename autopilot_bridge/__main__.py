@@ -29,6 +29,9 @@ def main(cfg: CompanionConfig) -> int:
         rc = comp.run()
         ms = 1000.0 * comp.decision_cpu_s / max(comp.decisions, 1)
         print(f"companion: {comp.exit_reason or 'stopped'}; {comp.decisions} decisions, {ms:.2f} ms CPU each", flush=True)
+        if comp.keep_warm_runs:
+            print(f"companion: keep-warm: {comp.keep_warm_runs} dropped decisions, "
+                  f"{1000.0 * comp.keep_warm_cpu_s / comp.keep_warm_runs:.2f} ms CPU each", flush=True)
         for what, xs in (("frame arrival -> setpoint sent", comp.frame_to_setpoint_s),
                          ("  of which arrival -> taken by the loop", comp.frame_to_loop_s),
                          ("  of which the policy (wall)", comp.policy_wall_s)):
@@ -57,6 +60,9 @@ def parse_args(argv: list[str] | None = None) -> CompanionConfig:
     ap.add_argument("--end", choices=("hold", "land"), default="hold")
     ap.add_argument("--max-frame-age", type=float, default=0.1, help="s of simulated time")
     ap.add_argument("--rate", type=float, default=30.0, help="setpoint rate, Hz (>= 20)")
+    ap.add_argument("--keep-warm-ms", type=float, default=CompanionConfig.keep_warm_lead_ms,
+                    help="while flying, a dropped policy run this many ms before the next frame is due (0: off; "
+                         "use 0 in lockstep)")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if a.verbose else logging.WARNING, format="%(name)s: %(message)s")
@@ -65,7 +71,7 @@ def parse_args(argv: list[str] | None = None) -> CompanionConfig:
             model=a.model, mavlink_url=a.mavlink, vehicle=a.vehicle, zenoh_connect=tuple(a.zenoh_connect),
             zenoh_listen=tuple(a.zenoh_listen), speed_m_s=a.speed_mps, course_alt_m=a.alt, goal_x_m=a.goal_x,
             mission="wait" if a.wait_for_offboard else "auto", end_action=a.end, max_frame_age_s=a.max_frame_age,
-            setpoint_rate_hz=a.rate,
+            setpoint_rate_hz=a.rate, keep_warm_lead_ms=a.keep_warm_ms,
         )
     except ValueError as e:
         ap.error(str(e))

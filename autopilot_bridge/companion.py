@@ -24,7 +24,21 @@ dropped: neither sent nor counted, and the flight's frame history is not touched
 the first decision in OFFBOARD was the slowest of each flight (8.3-12.0 ms frame-to-setpoint in
 four real-time flights of ``tools/bench companion``, against about 7.3 ms for the next ones),
 one sample per flight in the latency p99; the session, its memory arena and the caches are now
-warm when the policy takes over, as at every later decision.
+warm when the policy takes over.
+
+Keep-warm (``keep_warm_lead_ms``, default 8 ms; 0 turns it off, and tools/fly does in
+lockstep): while the policy flies, one more shadow decision runs on the latest frame that long
+before the next frame is due (the last arrival plus the median of the last 8 arrival periods).
+Why (session 14): idle for the 33 ms between frames, the network ran at about twice its
+back-to-back time on this 2-core machine (``tools/latency_floor.py``: ONNX paced 2.3-3.6 ms
+against 1.2-1.6 back to back), and the first call after a pause was the slowest of three in a
+row (a development script). Cost: about one decision's CPU more per frame. Measured by
+``tools/bench companion --keep-warm-ms 0`` against ``8``, alternated, without the floor and
+with one lockstep run (frame-to-setpoint p50 / p99, ms): 6.79 / 9.91 -> 5.77 / 7.74,
+7.82 / 11.06 -> 7.20 / 11.86, 7.82 / 10.86 -> 6.80 / 9.40; the decisions' own CPU fell from
+2.69 / 2.97 / 3.11 to 1.91 / 2.61 / 2.46 ms, and the keep-warm runs cost 2.08 / 2.94 / 2.74 ms
+per frame. A 4 ms lead was worse (p50 8.30 and 8.67 against 6.43 and 6.10 with 8 ms: the
+keep-warm run then often overlaps the frame), 12 ms about the same as 8.
 
 Safety (each with a STATUSTEXT and a log line):
 - frame older than ``max_frame_age_s`` on the autopilot's clock, a policy error or a
@@ -73,6 +87,10 @@ class Companion:
         self.history = self.runtime.new_history()  # the model's frame history (policy.history), reset in FLY
         self._shadow_history = self.runtime.new_history()  # the shadow decisions' own (docstring)
         self._shadowed = (-1, -1)  # the last frame (seq, t_us) a shadow decision ran on
+        self._arrivals: collections.deque[float] = collections.deque(maxlen=9)  # new frames' arrival_s
+        self._warmed_seq = -1  # the frame after which the keep-warm decision ran
+        self.keep_warm_runs = 0
+        self.keep_warm_cpu_s = 0.0
         self.link = link or AutopilotLink(cfg.mavlink_url, cfg.sysid, cfg.compid)
         self.frames = frames or LatestFrame(cfg.vehicle, cfg.zenoh_connect, cfg.zenoh_listen)
         self.phase = Phase.WAIT_HEALTH
@@ -130,6 +148,16 @@ class Companion:
             self._hold("policy output NaN")
             return None
         return vx, vy
+
+    def _warm_due(self) -> float:
+        """time.perf_counter() at which the keep-warm decision is due (inf: none due): the
+        next frame's expected arrival (the last one's plus the median arrival period) less
+        the lead."""
+        a = self._arrivals
+        if self.cfg.keep_warm_lead_ms <= 0 or len(a) < 3 or self._warmed_seq == self._last_frame_seq:
+            return float("inf")
+        gaps = sorted(y - x for x, y in zip(list(a)[:-1], list(a)[1:]))
+        return a[-1] + gaps[len(gaps) // 2] - self.cfg.keep_warm_lead_ms * 1e-3
 
     def _shadow(self, frame) -> None:
         """One dropped decision on ``frame`` before the policy flies (module docstring)."""
@@ -258,7 +286,7 @@ class Companion:
                 # sleep on the frame queue and the MAVLink socket together: a new frame wakes the
                 # loop at once, and telemetry is parsed as it arrives, not on the frame's path
                 # (autopilot_bridge/frames.py); a link without a descriptor is polled every 5 ms
-                self.frames.wait(min(0.005, period), fds)
+                self.frames.wait(max(min(0.005, period, self._warm_due() - time.perf_counter()), 0.0), fds)
                 self.link.poll(timeout_s=0.0)
                 # the mission step first, on each new frame (or, with none, every
                 # MISSION_IDLE_S for the health and timeout checks): a frame is published after
@@ -278,7 +306,15 @@ class Companion:
                 if new_frame or now - self._last_send >= period:
                     if frame is not None:
                         self._last_frame_seq = frame.seq
+                        if new_frame and self.phase == Phase.FLY:
+                            self._arrivals.append(frame.arrival_s)
                     self._send(now, frame)
+                if frame is not None and self.phase == Phase.FLY and time.perf_counter() >= self._warm_due():
+                    self._warmed_seq = frame.seq
+                    c0 = time.process_time()
+                    self._shadow(frame)
+                    self.keep_warm_runs += 1
+                    self.keep_warm_cpu_s += time.process_time() - c0
                 if now - t_start > self.cfg.flight_timeout_s:
                     raise CompanionError(f"mission not finished after {self.cfg.flight_timeout_s:.0f} s")
         except CompanionError as e:

@@ -34,6 +34,11 @@ class CompanionConfig:
     health_timeout_s: float = 30.0
     takeoff_timeout_s: float = 30.0
     flight_timeout_s: float = 120.0
+    # keep-warm: a shadow decision on the latest frame this long (wall clock) before the next
+    # frame is due, from the frames' arrival period, while the policy flies; 0 = off. Why and
+    # what it costs: autopilot_bridge/companion.py, "Shadow decisions". Off in lockstep
+    # (tools/fly), where frames follow each other as fast as the stack runs.
+    keep_warm_lead_ms: float = 8.0
     sysid: int = 1  # a companion shares the vehicle's system id
     compid: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -46,5 +51,7 @@ class CompanionConfig:
             raise ValueError(f"setpoint_rate_hz must be in [20, 200], got {self.setpoint_rate_hz}")
         if not (0.5 <= self.speed_m_s <= 20.0 and 0.5 <= self.course_alt_m <= 10.0):
             raise ValueError("speed_m_s must be in [0.5, 20] and course_alt_m in [0.5, 10]")
+        if not 0.0 <= self.keep_warm_lead_ms < 1000.0:
+            raise ValueError(f"keep_warm_lead_ms must be in [0, 1000), got {self.keep_warm_lead_ms}")
         if not (self.max_frame_age_s > 0 and math.isfinite(self.max_frame_age_s)):
             raise ValueError(f"max_frame_age_s must be > 0, got {self.max_frame_age_s}")

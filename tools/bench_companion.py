@@ -64,7 +64,7 @@ def _vm_hwm_mb(pid: int) -> float:
 
 
 def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, render_threads: int,
-             max_subframes: int = 0, holdoff_ms: float | None = None) -> dict:
+             max_subframes: int = 0, holdoff_ms: float | None = None, keep_warm_ms: float | None = None) -> dict:
     """One real-time flight in ``tmp``: its frames (latency_samples), the companion's CPU and
     peak memory, and how the flight ended."""
     from policy.runtime import OnnxPolicyRuntime
@@ -76,7 +76,7 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, r
     holdoff = () if holdoff_ms is None else ("--render-holdoff-ms", str(holdoff_ms))
     stack.start_perception(OnnxPolicyRuntime(model).image_size_px, "--render-threads", str(render_threads),
                            "--max-subframes", str(max_subframes), *holdoff, "-v")
-    stack.start_companion(model, speed)
+    stack.start_companion(model, speed, *(() if keep_warm_ms is None else ("--keep-warm-ms", str(keep_warm_ms))))
     procs = stack.procs
     watch = FlightWatch(stack, scene_from_spec(scene).course)
     rss = float("nan")
@@ -92,9 +92,12 @@ def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, r
             break
     watch.close()
     stack.stop(grace_s=30.0)
-    m = re.search(r"(\d+) decisions, ([\d.]+) ms CPU each", (tmp / "companion.log").read_text())
+    log = (tmp / "companion.log").read_text()
+    m = re.search(r"(\d+) decisions, ([\d.]+) ms CPU each", log)
+    w = re.search(r"keep-warm: (\d+) dropped decisions, ([\d.]+) ms CPU each", log)
     return {"frames": latency_samples(pd.read_csv(lat_csv), t_end_us), "companion_rss_mb": rss,
             "decision_cpu_ms": float(m.group(2)) if m else float("nan"), "decisions": int(m.group(1)) if m else 0,
+            "warm_cpu_s": int(w.group(1)) * float(w.group(2)) * 1e-3 if w else 0.0,
             "outcome": ended[0] if ended else f"still flying after {seconds:g} s"}
 
 
@@ -123,20 +126,23 @@ def latency_figures(frames: pd.DataFrame) -> dict:
 
 
 def realtime_flights(model: Path, scene: str, speed: float, seconds: float, tmp: Path, render_threads: int,
-                     max_subframes: int, min_frames: int, max_flights: int, holdoff_ms: float | None = None) -> dict:
+                     max_subframes: int, min_frames: int, max_flights: int, holdoff_ms: float | None = None,
+                     keep_warm_ms: float | None = None) -> dict:
     """Real-time flights of the same course until ``min_frames`` OFFBOARD frames are pooled (a
     p99 over fewer than ~300 frames is little more than the largest one; the student often
     collides within a few seconds) or ``max_flights`` have flown."""
     flights = []
     while len(flights) < max_flights:
         flights.append(realtime(model, scene, speed, seconds, tmp / f"realtime_{len(flights)}", render_threads,
-                                max_subframes, holdoff_ms))
+                                max_subframes, holdoff_ms, keep_warm_ms))
         if sum(int((f["frames"].nav_state == NavState.OFFBOARD).sum()) for f in flights) >= min_frames:
             break
     decisions = sum(f["decisions"] for f in flights)
     return {**latency_figures(pd.concat([f["frames"] for f in flights], ignore_index=True)),
             "companion_rss_mb": max(f["companion_rss_mb"] for f in flights),
             "decision_cpu_ms": sum(f["decision_cpu_ms"] * f["decisions"] for f in flights) / max(decisions, 1),
+            # the companion's keep-warm runs (dropped decisions), spread over the decisions it served
+            "keep_warm_cpu_ms": 1e3 * sum(f["warm_cpu_s"] for f in flights) / max(decisions, 1),
             "decisions": decisions, "flights": len(flights),
             "outcome": ", ".join(f["outcome"] for f in flights)}
 
@@ -189,6 +195,8 @@ def main() -> int:
     ap.add_argument("--render-threads", type=int, default=0, help="perception's sub-frame render threads (0: auto, 2 in lockstep, else 1)")
     ap.add_argument("--render-holdoff-ms", type=float, default=None,
                     help="perception's --render-holdoff-ms in the real-time flights (default: perception's own)")
+    ap.add_argument("--keep-warm-ms", type=float, default=None,
+                    help="the companion's --keep-warm-ms in the real-time flights (default: the companion's own)")
     ap.add_argument("--floor-samples", type=int, default=300,
                     help="calls per figure of the chain's floor (tools/latency_floor.py); 0: skip it")
     a = ap.parse_args()
@@ -200,7 +208,7 @@ def main() -> int:
         tmp = Path(d) if a.keep is None else a.keep
         tmp.mkdir(parents=True, exist_ok=True)
         rt = realtime_flights(a.model, a.scene, a.speed_mps, a.seconds, tmp, a.render_threads, a.max_subframes,
-                              a.min_frames, a.max_flights, a.render_holdoff_ms)
+                              a.min_frames, a.max_flights, a.render_holdoff_ms, a.keep_warm_ms)
         # the same deterministic flight a few times: its OFFBOARD part is short, so take the median
         runs = sorted((lockstep(a.model, a.scene, a.speed_mps, tmp, a.render_threads, i) for i in range(a.lockstep_runs)),
                       key=lambda x: x["rtf_offboard"])
@@ -222,6 +230,7 @@ def main() -> int:
     print(f"{'  every frame incl. take-off holds, p50 / p99':48s} {rt['latency_all_p50_ms']:7.2f} / "
           f"{rt['latency_all_p99_ms']:.2f} ms")
     print(f"{'companion CPU per decision':48s} {rt['decision_cpu_ms']:10.2f} ms   ({rt['decisions']} decisions)")
+    print(f"{'  plus keep-warm runs, per decision':48s} {rt['keep_warm_cpu_ms']:10.2f} ms   (dropped decisions before each frame)")
     print(f"{'companion peak RSS':48s} {rt['companion_rss_mb']:10.1f} MB")
     print(f"{'full stack lockstep real-time factor, OFFBOARD':48s} {rtf['rtf_offboard']:10.2f} x    >= 2x"
           f"   (median of {rtf['all']}; {rtf['offboard_sim_s']:.1f} s simulated each)")
@@ -243,7 +252,8 @@ def main() -> int:
     print(json.dumps({"latency_p50_ms": round(rt["latency_p50_ms"], 3), "latency_p99_ms": round(rt["latency_p99_ms"], 3),
                       "companion_rss_mb": round(rt["companion_rss_mb"], 1), "rtf_full_stack": round(rtf["rtf_offboard"], 3),
                       "rtf_end_to_end": round(rtf["rtf_end_to_end"], 3),
-                      "decision_cpu_ms": round(rt["decision_cpu_ms"], 3), "lockstep_spread_m": spread,
+                      "decision_cpu_ms": round(rt["decision_cpu_ms"], 3), "keep_warm_cpu_ms": round(rt["keep_warm_cpu_ms"], 3),
+                      "lockstep_spread_m": spread,
                       "latency_all_p50_ms": round(rt["latency_all_p50_ms"], 3),
                       "latency_all_p99_ms": round(rt["latency_all_p99_ms"], 3), "frames_offboard": rt["n_setpoints"],
                       "realtime_flights": rt["flights"], **extra}))
