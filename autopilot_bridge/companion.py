@@ -159,6 +159,15 @@ class Companion:
         gaps = sorted(y - x for x, y in zip(list(a)[:-1], list(a)[1:]))
         return a[-1] + gaps[len(gaps) // 2] - self.cfg.keep_warm_lead_ms * 1e-3
 
+    def _keep_warm(self, frame) -> None:
+        """The keep-warm run (module docstring): a shadow decision on the latest frame, once per
+        frame period, counted apart from the decisions."""
+        self._warmed_seq = frame.seq
+        c0 = time.process_time()
+        self._shadow(frame)
+        self.keep_warm_runs += 1
+        self.keep_warm_cpu_s += time.process_time() - c0
+
     def _shadow(self, frame) -> None:
         """One dropped decision on ``frame`` before the policy flies (module docstring)."""
         self._shadowed = (frame.seq, frame.t_us)
@@ -310,11 +319,7 @@ class Companion:
                             self._arrivals.append(frame.arrival_s)
                     self._send(now, frame)
                 if frame is not None and self.phase == Phase.FLY and time.perf_counter() >= self._warm_due():
-                    self._warmed_seq = frame.seq
-                    c0 = time.process_time()
-                    self._shadow(frame)
-                    self.keep_warm_runs += 1
-                    self.keep_warm_cpu_s += time.process_time() - c0
+                    self._keep_warm(frame)
                 if now - t_start > self.cfg.flight_timeout_s:
                     raise CompanionError(f"mission not finished after {self.cfg.flight_timeout_s:.0f} s")
         except CompanionError as e:
