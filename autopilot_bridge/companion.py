@@ -22,7 +22,7 @@ the OFFBOARD switch, a ground station's other mode when only flying in OFFBOARD,
 hold), the policy still runs once after the frame's setpoint went out, and its command is
 dropped: neither sent nor counted, and the flight's frame history is not touched. Why (session 14): idle through the take-off,
 the first decision in OFFBOARD was the slowest of each flight (8.3-12.0 ms frame-to-setpoint in
-four real-time flights of ``tools/bench companion``, against about 7.3 ms for the next ones),
+four real-time flights of ``tools/bench companion``, whose p50 was 7.36 ms),
 one sample per flight in the latency p99; the session, its memory arena and the caches are now
 warm when the policy takes over.
 
@@ -53,6 +53,8 @@ import enum
 import logging
 import math
 import time
+
+import numpy as np
 
 from autopilot_bridge.config import CompanionConfig
 from autopilot_bridge.frames import LatestFrame
@@ -88,7 +90,7 @@ class Companion:
         self._shadow_history = self.runtime.new_history()  # the shadow decisions' own (docstring)
         self._shadowed = (-1, -1)  # the last frame (seq, t_us) a shadow decision ran on
         self._arrivals: collections.deque[float] = collections.deque(maxlen=9)  # new frames' arrival_s
-        self._warmed_seq = -1  # the frame after which the keep-warm decision ran
+        self._warm_at = float("inf")  # time.perf_counter() of the next keep-warm run (inf: none due)
         self.keep_warm_runs = 0
         self.keep_warm_cpu_s = 0.0
         self.link = link or AutopilotLink(cfg.mavlink_url, cfg.sysid, cfg.compid)
@@ -123,12 +125,15 @@ class Companion:
         self.link.close()
 
     # ------------------------------------------------------------------ commands
-    def _policy_velocity(self, frame) -> tuple[float, float] | None:
+    def _model_state(self) -> np.ndarray:
+        """The policy's state input from the latest telemetry (policy.features)."""
         tel = self.link.tel
-        alt = -tel.pos_ned_m[2]
         # course y = local-NED y: the course's centre line runs along +x through the start (home)
-        feats = self.runtime.model_state(state_features(tel.vel_ned_m_s, tel.q_frd_to_ned, self.cfg.speed_m_s, alt,
-                                                        self.cfg.course_alt_m, tel.pos_ned_m[1]))
+        return self.runtime.model_state(state_features(tel.vel_ned_m_s, tel.q_frd_to_ned, self.cfg.speed_m_s,
+                                                       -tel.pos_ned_m[2], self.cfg.course_alt_m, tel.pos_ned_m[1]))
+
+    def _policy_velocity(self, frame) -> tuple[float, float] | None:
+        feats = self._model_state()
         t0, w0 = time.process_time(), time.perf_counter()
         try:
             last = self.history.last_t_us
@@ -149,32 +154,31 @@ class Companion:
             return None
         return vx, vy
 
-    def _warm_due(self) -> float:
-        """time.perf_counter() at which the keep-warm decision is due (inf: none due): the
-        next frame's expected arrival (the last one's plus the median arrival period) less
-        the lead."""
+    def _note_arrival(self, arrival_s: float) -> None:
+        """A new frame flown: schedule the keep-warm run at the next frame's expected arrival
+        (this one's plus the median of the last arrival periods) less the lead."""
         a = self._arrivals
-        if self.cfg.keep_warm_lead_ms <= 0 or len(a) < 3 or self._warmed_seq == self._last_frame_seq:
-            return float("inf")
+        a.append(arrival_s)
+        if self.cfg.keep_warm_lead_ms <= 0 or len(a) < 3:
+            return
         gaps = sorted(y - x for x, y in zip(list(a)[:-1], list(a)[1:]))
-        return a[-1] + gaps[len(gaps) // 2] - self.cfg.keep_warm_lead_ms * 1e-3
+        self._warm_at = arrival_s + gaps[len(gaps) // 2] - self.cfg.keep_warm_lead_ms * 1e-3
 
     def _keep_warm(self, frame) -> None:
         """The keep-warm run (module docstring): a shadow decision on the latest frame, once per
         frame period, counted apart from the decisions."""
-        self._warmed_seq = frame.seq
+        self._warm_at = float("inf")  # until the next frame's arrival schedules the next one
         c0 = time.process_time()
         self._shadow(frame)
         self.keep_warm_runs += 1
         self.keep_warm_cpu_s += time.process_time() - c0
 
     def _shadow(self, frame) -> None:
-        """One dropped decision on ``frame`` before the policy flies (module docstring)."""
+        """One dropped decision on ``frame``: a frame the policy does not fly, or the keep-warm
+        run (module docstring)."""
         self._shadowed = (frame.seq, frame.t_us)
-        tel = self.link.tel
         try:
-            feats = self.runtime.model_state(state_features(tel.vel_ned_m_s, tel.q_frd_to_ned, self.cfg.speed_m_s,
-                                                            -tel.pos_ned_m[2], self.cfg.course_alt_m, tel.pos_ned_m[1]))
+            feats = self._model_state()
             self._shadow_history.reset()
             depth, bem = self._shadow_history.stack(frame.t_us, frame.depth, frame.bem)
             self.runtime.velocity_command(depth, bem, feats, self.cfg.speed_m_s)
@@ -295,7 +299,7 @@ class Companion:
                 # sleep on the frame queue and the MAVLink socket together: a new frame wakes the
                 # loop at once, and telemetry is parsed as it arrives, not on the frame's path
                 # (autopilot_bridge/frames.py); a link without a descriptor is polled every 5 ms
-                self.frames.wait(max(min(0.005, period, self._warm_due() - time.perf_counter()), 0.0), fds)
+                self.frames.wait(max(min(0.005, period, self._warm_at - time.perf_counter()), 0.0), fds)
                 self.link.poll(timeout_s=0.0)
                 # the mission step first, on each new frame (or, with none, every
                 # MISSION_IDLE_S for the health and timeout checks): a frame is published after
@@ -316,9 +320,9 @@ class Companion:
                     if frame is not None:
                         self._last_frame_seq = frame.seq
                         if new_frame and self.phase == Phase.FLY:
-                            self._arrivals.append(frame.arrival_s)
+                            self._note_arrival(frame.arrival_s)
                     self._send(now, frame)
-                if frame is not None and self.phase == Phase.FLY and time.perf_counter() >= self._warm_due():
+                if frame is not None and self.phase == Phase.FLY and time.perf_counter() >= self._warm_at:
                     self._keep_warm(frame)
                 if now - t_start > self.cfg.flight_timeout_s:
                     raise CompanionError(f"mission not finished after {self.cfg.flight_timeout_s:.0f} s")

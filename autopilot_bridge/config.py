@@ -36,7 +36,7 @@ class CompanionConfig:
     flight_timeout_s: float = 120.0
     # keep-warm: a shadow decision on the latest frame this long (wall clock) before the next
     # frame is due, from the frames' arrival period, while the policy flies; 0 = off. Why and
-    # what it costs: autopilot_bridge/companion.py, "Shadow decisions". Off in lockstep
+    # what it costs: autopilot_bridge/companion.py, "Keep-warm". Off in lockstep
     # (tools/fly), where frames follow each other as fast as the stack runs.
     keep_warm_lead_ms: float = 8.0
     sysid: int = 1  # a companion shares the vehicle's system id

@@ -75,5 +75,5 @@ def network_input(
     d = cv2.resize(d, (size_px, size_px), interpolation=cv2.INTER_AREA)
     d = np.clip((d - np.float32(depth_min_m)) * np.float32(1.0 / (depth_max_m - depth_min_m)), 0.0, 1.0)
     b = cv2.resize((bem != 0).astype(np.uint8), (size_px, size_px), interpolation=cv2.INTER_NEAREST)
-    return (np.repeat(d[None].astype(np.float32, copy=False), 3, axis=0),
+    return (np.repeat(d[None], 3, axis=0),
             np.repeat(b[None].astype(np.float32), 3, axis=0))

@@ -64,19 +64,18 @@ def _vm_hwm_mb(pid: int) -> float:
 
 
 def realtime(model: Path, scene: str, speed: float, seconds: float, tmp: Path, render_threads: int,
-             max_subframes: int = 0, holdoff_ms: float | None = None, keep_warm_ms: float | None = None) -> dict:
+             max_subframes: int = 0, perception_args: tuple[str, ...] = (), companion_args: tuple[str, ...] = ()) -> dict:
     """One real-time flight in ``tmp``: its frames (latency_samples), the companion's CPU and
-    peak memory, and how the flight ended."""
+    peak memory, and how the flight ended. ``*_args``: more command-line options of that process."""
     from policy.runtime import OnnxPolicyRuntime
 
     tmp.mkdir(parents=True, exist_ok=True)
     lat_csv = tmp / "latency.csv"
     stack = Stack(tmp, instance=6)
     stack.start_sitl(scene, "--latency-log", str(lat_csv))
-    holdoff = () if holdoff_ms is None else ("--render-holdoff-ms", str(holdoff_ms))
     stack.start_perception(OnnxPolicyRuntime(model).image_size_px, "--render-threads", str(render_threads),
-                           "--max-subframes", str(max_subframes), *holdoff, "-v")
-    stack.start_companion(model, speed, *(() if keep_warm_ms is None else ("--keep-warm-ms", str(keep_warm_ms))))
+                           "--max-subframes", str(max_subframes), *perception_args, "-v")
+    stack.start_companion(model, speed, *companion_args)
     procs = stack.procs
     watch = FlightWatch(stack, scene_from_spec(scene).course)
     rss = float("nan")
@@ -126,15 +125,15 @@ def latency_figures(frames: pd.DataFrame) -> dict:
 
 
 def realtime_flights(model: Path, scene: str, speed: float, seconds: float, tmp: Path, render_threads: int,
-                     max_subframes: int, min_frames: int, max_flights: int, holdoff_ms: float | None = None,
-                     keep_warm_ms: float | None = None) -> dict:
+                     max_subframes: int, min_frames: int, max_flights: int, perception_args: tuple[str, ...] = (),
+                     companion_args: tuple[str, ...] = ()) -> dict:
     """Real-time flights of the same course until ``min_frames`` OFFBOARD frames are pooled (a
     p99 over fewer than ~300 frames is little more than the largest one; the student often
     collides within a few seconds) or ``max_flights`` have flown."""
     flights = []
     while len(flights) < max_flights:
         flights.append(realtime(model, scene, speed, seconds, tmp / f"realtime_{len(flights)}", render_threads,
-                                max_subframes, holdoff_ms, keep_warm_ms))
+                                max_subframes, perception_args, companion_args))
         if sum(int((f["frames"].nav_state == NavState.OFFBOARD).sum()) for f in flights) >= min_frames:
             break
     decisions = sum(f["decisions"] for f in flights)
@@ -208,7 +207,9 @@ def main() -> int:
         tmp = Path(d) if a.keep is None else a.keep
         tmp.mkdir(parents=True, exist_ok=True)
         rt = realtime_flights(a.model, a.scene, a.speed_mps, a.seconds, tmp, a.render_threads, a.max_subframes,
-                              a.min_frames, a.max_flights, a.render_holdoff_ms, a.keep_warm_ms)
+                              a.min_frames, a.max_flights,
+                              () if a.render_holdoff_ms is None else ("--render-holdoff-ms", str(a.render_holdoff_ms)),
+                              () if a.keep_warm_ms is None else ("--keep-warm-ms", str(a.keep_warm_ms)))
         # the same deterministic flight a few times: its OFFBOARD part is short, so take the median
         runs = sorted((lockstep(a.model, a.scene, a.speed_mps, tmp, a.render_threads, i) for i in range(a.lockstep_runs)),
                       key=lambda x: x["rtf_offboard"])

@@ -105,17 +105,19 @@ def test_that_frames_the_policy_does_not_fly_get_a_shadow_decision_whose_command
 
 def test_that_the_keep_warm_run_is_due_its_lead_before_the_next_frame_and_once_per_frame(model):
     comp = Companion(CompanionConfig(model=model, keep_warm_lead_ms=8.0), link=_Link(), frames=_Frames())
-    assert comp._warm_due() == float("inf")  # no arrival period known yet
-    for k, t in enumerate((10.0, 10.0333, 10.0667, 10.1333, 10.1667)):  # one frame late by a period
-        comp._arrivals.append(t)
-        comp._last_frame_seq = k
+    comp._note_arrival(10.0)
+    comp._note_arrival(10.0333)
+    assert comp._warm_at == float("inf")  # no arrival period known yet
+    for t in (10.0667, 10.1333, 10.1667):  # one frame late by a period
+        comp._note_arrival(t)
     # the median of the periods (33.3 ms, not the 66.7 ms gap), less the lead, after the last arrival
-    assert comp._warm_due() == pytest.approx(10.1667 + 0.0333 - 0.008, abs=1e-4)
-    comp._warmed_seq = comp._last_frame_seq  # it ran after this frame: none due until the next
-    assert comp._warm_due() == float("inf")
+    assert comp._warm_at == pytest.approx(10.1667 + 0.0333 - 0.008, abs=1e-4)
+    comp._keep_warm(_frame(5, 10_166_700, np.random.default_rng(2)))  # it ran: none due until the next frame
+    assert comp._warm_at == float("inf") and comp.keep_warm_runs == 1
     off = Companion(CompanionConfig(model=model, keep_warm_lead_ms=0.0), link=_Link(), frames=_Frames())
-    off._arrivals.extend((1.0, 1.1, 1.2, 1.3))
-    assert off._warm_due() == float("inf")
+    for t in (1.0, 1.1, 1.2, 1.3):
+        off._note_arrival(t)
+    assert off._warm_at == float("inf")
     with pytest.raises(ValueError, match="keep_warm_lead_ms"):
         CompanionConfig(model=model, keep_warm_lead_ms=-1.0)
 
