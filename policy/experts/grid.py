@@ -23,7 +23,10 @@ __all__ = ["GridConfig", "GridExpert", "grid_offsets"]
 @dataclass(frozen=True)
 class GridConfig:
     n: int = 16
-    plane_dist_m: float | None = 8.0  # None: v_set, the SPS look-ahead
+    plane_dist_m: float | None = 8.0  # None: v_set, the paper's SPS radius
+    # not None: the plane at v_set · plane_time_s instead (2.5: our SPS radius, README.md
+    # "Look-ahead and sampling"); None: plane_dist_m
+    plane_time_s: float | None = None
     half_extent_m: float = 8.0
     axis: str = "course"
     launch_accel_m_s2: float = math.inf
@@ -35,6 +38,8 @@ class GridConfig:
             raise ValueError("n must be >= 1 and half_extent_m > 0")
         if self.plane_dist_m is not None and not self.plane_dist_m > 0:
             raise ValueError(f"plane_dist_m must be > 0, got {self.plane_dist_m}")
+        if self.plane_time_s is not None and not self.plane_time_s > 0:
+            raise ValueError(f"plane_time_s must be > 0, got {self.plane_time_s}")
 
 
 def grid_offsets(cfg: GridConfig) -> np.ndarray:
@@ -54,5 +59,8 @@ class GridExpert(CandidateExpert):
 
     def waypoint_offsets(self, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
         fwd, lat, vert = axes
-        dist = self.cfg.plane_dist_m if self.cfg.plane_dist_m is not None else self.v_set_m_s
+        if self.cfg.plane_time_s is not None:
+            dist = self.v_set_m_s * self.cfg.plane_time_s
+        else:
+            dist = self.cfg.plane_dist_m if self.cfg.plane_dist_m is not None else self.v_set_m_s
         return dist * fwd + self._off[:, :1] * lat + self._off[:, 1:] * vert

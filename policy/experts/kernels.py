@@ -93,31 +93,33 @@ def cylinders_min(a: np.ndarray, b: np.ndarray, xs: np.ndarray, cxy: np.ndarray,
 
 @njit(**_JIT)
 def dynamic_near(lat: np.ndarray, k_lo: int, k_hi: int, r: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                 pad: float) -> np.ndarray:
-    """Indices of the moving spheres whose centre, over lattice steps k_lo .. k_hi (inclusive;
-    ``lat`` (K, N, 3) from step 0), comes within ``pad`` + radius of the box [lo, hi]."""
+                 pad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(indices, swept-box minima (N, 3), maxima (N, 3)) of the moving spheres whose centre, over
+    lattice steps k_lo .. k_hi (inclusive; ``lat`` (K, N, 3) from step 0), comes within ``pad``
+    + radius of the box [lo, hi]; the boxes are those of every sphere's centre over those steps."""
     N = lat.shape[1]
     keep = np.empty(N, dtype=np.int64)
+    cmin, cmax = np.empty((N, 3)), np.empty((N, 3))
     m = 0
     for n in range(N):
         ok = True
         for ax in range(3):
-            cmin, cmax = np.inf, -np.inf
+            lo_, hi_ = np.inf, -np.inf
             for k in range(k_lo, k_hi + 1):
                 x = lat[k, n, ax]
-                cmin, cmax = min(cmin, x), max(cmax, x)
-            if not (cmax > lo[ax] - pad - r[n] and cmin < hi[ax] + pad + r[n]):
+                lo_, hi_ = min(lo_, x), max(hi_, x)
+            cmin[n, ax], cmax[n, ax] = lo_, hi_
+            if not (hi_ > lo[ax] - pad - r[n] and lo_ < hi[ax] + pad + r[n]):
                 ok = False
-                break
         if ok:
             keep[m] = n
             m += 1
-    return keep[:m]
+    return keep[:m], cmin, cmax
 
 
 @njit(**_JIT)
 def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: np.ndarray, near: np.ndarray,
-                out: np.ndarray) -> None:
+                out: np.ndarray, cmin: np.ndarray, cmax: np.ndarray, pad: float) -> None:
     """Moving spheres ``near`` against each candidate's predicted flight.
 
     pos (C, J+1, 3): vehicle samples; lattice_x (C, J+1): their times in lattice steps;
@@ -125,18 +127,34 @@ def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: np.n
     between); out (C, J). Between two samples both the vehicle and the obstacle move linearly,
     so the closest approach in an interval is the distance of the relative segment to 0 (exact).
     A sphere's centres at a candidate's sample times are reused for the next candidate when its
-    times are the same (SPS: every waypoint is on one sphere, so every path has the same times)."""
+    times are the same (SPS: every waypoint is on one sphere, so every path has the same times).
+    A candidate whose samples' box stays farther than ``pad`` + radius from a sphere's swept box
+    (``cmin``, ``cmax`` (N, 3): its centre over the paths' whole time span) skips that sphere:
+    it could only give a clearance above ``pad``, as for the static kernels."""
     C, J1 = lattice_x.shape
     cen = np.empty((J1, 3))
+    plo, phi = np.empty((C, 3)), np.empty((C, 3))
+    for ci in range(C):
+        for ax in range(3):
+            lo_, hi_ = np.inf, -np.inf
+            for j in range(J1):
+                lo_, hi_ = min(lo_, pos[ci, j, ax]), max(hi_, pos[ci, j, ax])
+            plo[ci, ax], phi[ci, ax] = lo_, hi_
     for n in near:
         rn = r[n]
+        filled = -1  # the candidate whose sample times the centres in cen are for
         for ci in range(C):
-            same = ci > 0
+            reach = pad + rn
+            if (cmax[n, 0] < plo[ci, 0] - reach or cmin[n, 0] > phi[ci, 0] + reach or cmax[n, 1] < plo[ci, 1] - reach
+                    or cmin[n, 1] > phi[ci, 1] + reach or cmax[n, 2] < plo[ci, 2] - reach or cmin[n, 2] > phi[ci, 2] + reach):
+                continue
+            same = filled >= 0
             for j in range(J1):
-                if not same or lattice_x[ci, j] != lattice_x[ci - 1, j]:
+                if not same or lattice_x[ci, j] != lattice_x[filled, j]:
                     same = False
                     break
             if not same:
+                filled = ci
                 for j in range(J1):
                     x = lattice_x[ci, j]
                     i = int(math.floor(x + 1e-9))
@@ -169,9 +187,9 @@ def dynamic_pieces(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: n
     lo, hi = np.empty(3), np.empty(3)
     for ax in range(3):
         lo[ax], hi[ax] = flat[:, ax].min(), flat[:, ax].max()
-    near = dynamic_near(lat, k_lo, k_hi + 1, r, lo, hi, pad)
+    near, cmin, cmax = dynamic_near(lat, k_lo, k_hi + 1, r, lo, hi, pad)
     if len(near):
-        dynamic_min(pos, lattice_x, lat, r, near, out)
+        dynamic_min(pos, lattice_x, lat, r, near, out, cmin, cmax, pad)
 
 
 @njit(**_JIT)

@@ -1,13 +1,15 @@
 """Spherical Principal Search (SPS), the paper's expert ("Efficient Expert Policy").
 
-Waypoints lie on the sphere of radius ``r = v_set`` (metres: the distance flown in one second;
-ours has a floor, ``r = max(v_set, radius_min_m = 8 m)``, see README.md) centred on the vehicle, in spherical coordinates about the sampling axis (the course direction
+Waypoints lie on the sphere of radius ``r = v_set`` in the paper (metres: the distance flown in
+one second). Ours is ``r = max(v_set · radius_time_s, radius_min_m)`` with 2.5 s and an 8 m floor
+(the distance flown in 2.5 s; README.md, "Look-ahead and sampling"; the paper preset: 1 s, no floor),
+centred on the vehicle, in spherical coordinates about the sampling axis (the course direction
 +x by default):
 
     x = r cos φ,   y = r sin φ cos θ,   z = r sin φ sin θ           (paper, eq. coord_transform)
 
 with φ ∈ [0, φ_max] in ``n_per_direction`` = n/2 = 8 evenly spaced steps along each principal
-direction θ ∈ {-π/2, 0, π/2, π} for sphere scenes and θ ∈ {0, π} for the forest (32 and 16
+direction θ ∈ {-π/2, 0, π/2, π} for sphere scenes (``n_directions`` = 4; 8 adds the diagonals) and θ ∈ {0, π} for the forest (32 and 16
 waypoints). The paper's φ_max is π/15 (12°, ``preset="paper"``); our default is π/6 (30°): the
 paper's cone caps the lateral dodge at v·sin 12° (1 m/s at 5 m/s), far too little for the dense
 DodgeDrone "medium" scenes checked against every obstacle (measured in README.md). φ = 0 (straight ahead) is the first sample of every direction, so the 32 waypoints
@@ -35,14 +37,19 @@ PHI_MAX_DEFAULT = math.pi / 6  # ours (30°), see README.md "SPS defaults vs the
 
 # make_policy("sps", preset=...): every deviation flag at its paper-literal value
 SPS_PRESETS: dict[str, dict] = {
-    "paper": dict(phi_max_rad=PHI_MAX_PAPER, n_per_direction=8, directions="paper", axis="course",
-                  radius_m=None, radius_min_m=0.0, launch_accel_m_s2=math.inf, lookahead_min_m=0.0, lookahead_time_s=0.0,
+    "paper": dict(phi_max_rad=PHI_MAX_PAPER, n_per_direction=8, n_directions=4, directions="paper", axis="course",
+                  radius_m=None, radius_time_s=1.0, radius_min_m=0.0, launch_accel_m_s2=math.inf, lookahead_min_m=0.0, lookahead_time_s=0.0,
                   lookahead_max_m=math.inf, trapped_speed_factor=1.0, relax_horizon=False),
     # the labeller of the xy-only student (policy.collect): left/right only at the course altitude,
     # with a wider cone, since a held altitude leaves only the sides to dodge to. On 20 validation
     # seeds at 5 m/s it reached the goal in 18 (static) and 16 (mixed) flights (policy/experts/README.md);
     # the default 30° cone in xy did worse in a session-5 development sweep
-    "student_xy": dict(directions="xy", phi_max_rad=1.3, n_per_direction=12),
+    # its sphere stays r = max(v_set, 8 m) (1 s of flight), the labeller of every dataset so far
+    "student_xy": dict(directions="xy", phi_max_rad=1.3, n_per_direction=12, radius_time_s=1.0),
+    # not in the paper (session 15): eight principal directions (the diagonals too) of 12 samples
+    # to 0.3 rad, 96 waypoints; more successes at speed than the default's 32, at about three
+    # times its planning time (README.md, "Look-ahead and sampling")
+    "dense": dict(n_directions=8, phi_max_rad=0.3, n_per_direction=12),
 }
 
 
@@ -50,9 +57,11 @@ SPS_PRESETS: dict[str, dict] = {
 class SpsConfig:
     phi_max_rad: float = PHI_MAX_DEFAULT  # paper: π/15
     n_per_direction: int = 8  # n/2 in the paper
+    n_directions: int = 4  # principal directions θ in sphere scenes, evenly spaced from -π/2; the paper: 4 (the forest: left/right)
     directions: str = "paper"  # "paper": up/down/left/right for spheres, left/right in forest; "xy": left/right always
     axis: str = "course"  # sampling axis: "course" (+x) or "velocity" (current velocity)
-    radius_m: float | None = None  # None: v_set (the paper)
+    radius_m: float | None = None  # None: v_set · radius_time_s (the paper: v_set, the distance of one second)
+    radius_time_s: float = 2.5  # r = v_set · T when radius_m is None; the paper: 1 s (README.md)
     radius_min_m: float = 8.0  # r = max(radius, radius_min_m): the grid's 8 m plane at low speed (README.md); paper: 0
     launch_accel_m_s2: float = math.inf  # commanded-speed ramp from hover (inf: step to v_set)
     feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
@@ -61,15 +70,24 @@ class SpsConfig:
     def __post_init__(self) -> None:
         if self.directions not in ("paper", "xy"):
             raise ValueError(f"directions must be 'paper' or 'xy', got {self.directions!r}")
+        if self.n_directions < 2:
+            raise ValueError(f"n_directions must be >= 2, got {self.n_directions}")
         if self.n_per_direction < 1 or not 0 < self.phi_max_rad < math.pi / 2:
             raise ValueError("n_per_direction must be >= 1 and phi_max_rad in (0, π/2)")
         if self.radius_m is not None and not self.radius_m > 0:
             raise ValueError(f"radius_m must be > 0, got {self.radius_m}")
+        if not self.radius_time_s > 0:
+            raise ValueError(f"radius_time_s must be > 0, got {self.radius_time_s}")
 
 
 def sps_angles(cfg: SpsConfig, forest: bool) -> tuple[np.ndarray, np.ndarray]:
     """(φ, θ) of every waypoint, direction-major: θ outer, φ = 0 .. φ_max inner."""
-    thetas = THETAS_FOREST if forest or cfg.directions == "xy" else THETAS_SPHERES
+    if forest or cfg.directions == "xy":
+        thetas = THETAS_FOREST
+    elif cfg.n_directions == 4:
+        thetas = THETAS_SPHERES
+    else:
+        thetas = tuple(-math.pi / 2 + 2 * math.pi * k / cfg.n_directions for k in range(cfg.n_directions))
     phis = np.linspace(0.0, cfg.phi_max_rad, cfg.n_per_direction)
     return np.tile(phis, len(thetas)), np.repeat(np.asarray(thetas), len(phis))
 
@@ -99,7 +117,7 @@ class SpsExpert(CandidateExpert):
 
     @property
     def radius_m(self) -> float:
-        r = self.cfg.radius_m if self.cfg.radius_m is not None else self.v_set_m_s
+        r = self.cfg.radius_m if self.cfg.radius_m is not None else self.v_set_m_s * self.cfg.radius_time_s
         return max(r, self.cfg.radius_min_m)
 
     def vertical_allowed(self) -> bool:

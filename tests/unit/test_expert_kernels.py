@@ -97,8 +97,8 @@ def test_that_the_dead_end_check_turns_away_from_a_pocket_the_one_step_search_fl
     centres = np.stack([np.full_like(wall_y, 24.0), wall_y, np.full_like(wall_y, -3.0)], axis=1)
     scene = Scene(kind="static", static=StaticSpheres(centres, np.full(len(wall_y), 0.8)))
     v_set = 10.0
-    plain = SpsExpert(SpsConfig(directions="xy", radius_min_m=0.0))
-    deep = SpsExpert(SpsConfig(directions="xy", radius_min_m=0.0, feasibility=FeasibilityConfig(continuation_steps=1)))
+    plain = SpsExpert(SpsConfig(directions="xy", radius_min_m=0.0, radius_time_s=1.0))
+    deep = SpsExpert(SpsConfig(directions="xy", radius_min_m=0.0, radius_time_s=1.0, feasibility=FeasibilityConfig(continuation_steps=1)))
     for pol in (plain, deep):
         pol.reset(scene, v_set)
         pol.act(_obs(v_set))

@@ -51,6 +51,29 @@ def test_that_the_32_sps_waypoints_lie_on_the_sphere_at_the_stated_angles(phi_ma
     assert np.allclose(sps_waypoints(np.array(POS), V_SET, phi_f, theta_f)[:, 2], POS[2])
 
 
+def test_that_eight_principal_directions_add_the_diagonals_at_the_same_polar_angles():
+    cfg = SPS_PRESETS["dense"]
+    pol = make_policy("sps", preset="dense")
+    assert (pol.cfg.n_directions, pol.cfg.n_per_direction, pol.cfg.phi_max_rad) == (8, 12, 0.3) == (
+        cfg["n_directions"], cfg["n_per_direction"], cfg["phi_max_rad"])
+    phi, theta = sps_angles(pol.cfg, forest=False)
+    assert len(phi) == 96
+    np.testing.assert_allclose(np.unique(np.round(theta, 12)), np.round(-math.pi / 2 + np.arange(8) * math.pi / 4, 12))
+    wp = sps_waypoints(np.array(POS), V_SET, phi, theta)
+    rel = wp - np.array(POS)
+    np.testing.assert_allclose(np.arccos(rel[:, 0] / V_SET), phi, atol=1e-7)
+    diag = np.isclose(theta, math.pi / 4)  # down-right in NED: y and z both r sin φ / √2
+    np.testing.assert_allclose(rel[diag, 1], rel[diag, 2], atol=1e-9)
+    np.testing.assert_allclose(rel[diag, 1], V_SET * np.sin(np.linspace(0.0, 0.3, 12)) / math.sqrt(2), atol=1e-9)
+    # four directions are the paper's, and the forest keeps left/right whatever n_directions is
+    np.testing.assert_array_equal(sps_angles(SpsConfig(n_directions=4), False)[1], sps_angles(SpsConfig(), False)[1])
+    assert set(np.round(sps_angles(pol.cfg, forest=True)[1], 9)) == {0.0, round(math.pi, 9)}
+    with pytest.raises(ValueError, match="n_directions"):
+        SpsConfig(n_directions=1)
+    with pytest.raises(ValueError, match="radius_time_s"):
+        SpsConfig(radius_time_s=0.0)
+
+
 def test_that_a_sphere_on_the_straight_path_blocks_the_straight_candidates_and_the_choice_clears_it():
     centre, radius = np.array([18.0, 0.0, -3.0]), 0.4  # 8 m ahead on the course line
     pol = SpsExpert(SpsConfig(feasibility=FeasibilityConfig(path_model="segment")))
@@ -160,10 +183,11 @@ def test_that_the_registry_builds_policies_by_name_and_refuses_unknown_options()
     assert paper.cfg.phi_max_rad == math.pi / 15 and paper.cfg.axis == "course" and paper.cfg.radius_m is None
     f = paper.cfg.feasibility
     assert f.lookahead_min_m == 0.0 and f.lookahead_time_s == 0.0 and f.lookahead_max_m == math.inf
-    assert f.trapped_speed_factor == 1.0 and set(SPS_PRESETS) == {"paper", "student_xy"}
+    assert f.trapped_speed_factor == 1.0 and set(SPS_PRESETS) == {"paper", "student_xy", "dense"}
+    assert (paper.cfg.radius_time_s, paper.cfg.radius_min_m, paper.cfg.n_directions) == (1.0, 0.0, 4)
     # the student's labeller: left/right at the course altitude, a wider cone
     xy = make_policy("sps", preset="student_xy")
-    assert (xy.cfg.directions, xy.cfg.phi_max_rad, xy.cfg.n_per_direction) == ("xy", 1.3, 12)
+    assert (xy.cfg.directions, xy.cfg.phi_max_rad, xy.cfg.n_per_direction, xy.cfg.radius_time_s) == ("xy", 1.3, 12, 1.0)
     assert make_policy("sps", preset="paper", phi_max_rad=0.3).cfg.phi_max_rad == 0.3
     assert make_policy("sps").cfg.phi_max_rad == PHI_MAX_DEFAULT == math.pi / 6
     with pytest.raises(ValueError, match="preset"):
@@ -209,8 +233,8 @@ def test_that_the_look_ahead_flag_checks_past_the_sphere_and_leaves_the_grid_unc
     scene = _scene([[18.0, 0.0, -3.0]], [0.4])
     obs = Observation(5.0, 5.0, VehicleState(5_000_000, POS, (5.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
                       5.0, 60.0, 3.0)
-    short = make_policy("sps", path_model="segment", radius_min_m=0.0)
-    far = make_policy("sps", path_model="segment", radius_min_m=0.0, lookahead_min_m=10.0)
+    short = make_policy("sps", path_model="segment", radius_min_m=0.0, radius_time_s=1.0)
+    far = make_policy("sps", path_model="segment", radius_min_m=0.0, radius_time_s=1.0, lookahead_min_m=10.0)
     for p in (short, far):
         p.reset(scene, 5.0)
         p.act(obs)
@@ -226,8 +250,10 @@ def test_that_the_look_ahead_flag_checks_past_the_sphere_and_leaves_the_grid_unc
     np.testing.assert_array_equal(g0.last.clearance_m, g8.last.clearance_m)
 
 
-@pytest.mark.parametrize("v_set, preset, radius", [(5.0, None, 8.0), (17.0, None, 17.0), (5.0, "paper", 5.0)])
-def test_that_the_waypoint_sphere_has_the_8_m_floor_by_default_and_v_set_in_the_paper_preset(v_set, preset, radius):
+@pytest.mark.parametrize("v_set, preset, radius", [(3.0, None, 8.0), (5.0, None, 12.5), (17.0, None, 42.5),
+                                                   (5.0, "paper", 5.0), (17.0, "paper", 17.0)])
+def test_that_the_waypoint_sphere_is_2_5_s_of_flight_with_an_8_m_floor_by_default_and_v_set_in_the_paper_preset(
+        v_set, preset, radius):
     pol = make_policy("sps", **({"preset": preset} if preset else {}))
     pol.reset(_scene([[50.0, 9.0, -9.0]], [0.1]), v_set)
     obs = Observation(5.0, 5.0, VehicleState(5_000_000, POS, (v_set, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
@@ -265,3 +291,18 @@ def test_that_the_continuity_term_keeps_the_previous_side_of_a_symmetric_dodge(k
         # the chosen direction is kept for the next decision
         d = np.asarray(cmd.vel_ned_m_s[:2]) / np.linalg.norm(cmd.vel_ned_m_s[:2])
         np.testing.assert_allclose(pol.prev_dir[:2], d, atol=1e-9)
+
+
+@pytest.mark.parametrize("kw, v_set, dist", [({}, 17.0, 8.0), ({"plane_time_s": 2.5}, 17.0, 42.5),
+                                             ({"plane_time_s": 2.5}, 5.0, 12.5), ({"plane_dist_m": None}, 9.0, 9.0)])
+def test_that_the_grid_plane_is_8_m_ahead_or_v_set_times_plane_time_s(kw, v_set, dist):
+    grid = make_policy("grid", **kw)
+    grid.reset(_scene([[50.0, 9.0, -9.0]], [0.1]), v_set)
+    obs = Observation(5.0, 5.0, VehicleState(5_000_000, POS, (v_set, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                      v_set, 60.0, 3.0)
+    grid.act(obs)
+    rel = grid.last.waypoints_ned_m - np.array(POS)
+    np.testing.assert_allclose(rel[:, 0], dist, atol=1e-9)  # the plane, perpendicular to +x
+    np.testing.assert_allclose([rel[:, 1].min(), rel[:, 1].max()], [-8.0, 8.0], atol=1e-9)  # its extent is fixed
+    with pytest.raises(ValueError, match="plane_time_s"):
+        make_policy("grid", plane_time_s=-1.0)
