@@ -85,9 +85,16 @@ class CollectConfig:
         return make_policy(self.expert, **kw)
 
     def labeller(self) -> dict[str, Any]:
-        """Who labels this collection, as each shard records it (one dataset, one labeller)."""
-        return {"policy": self.expert, "expert_directions": self.expert_directions,
-                "expert_options": {k: v for k, v in self.expert_options}}
+        """Who labels this collection, as each shard records it (one dataset, one labeller).
+        The 3-D SPS labeller also records its sphere's look-ahead, whose default changed from 1 s
+        to 2.5 s in session 15 (the xy labeller, ``student_xy``, kept 1 s), so that a dataset of
+        the old labels is not extended with new ones."""
+        out = {"policy": self.expert, "expert_directions": self.expert_directions,
+               "expert_options": {k: v for k, v in self.expert_options}}
+        if self.expert == "sps" and self.expert_directions == "paper":
+            expert = self.make_expert()
+            out["sps_radius_time_s"] = getattr(expert, "inner", expert).cfg.radius_time_s  # inner: view-limited
+        return out
 
 
 @dataclass(frozen=True)

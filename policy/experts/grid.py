@@ -38,7 +38,7 @@ class GridConfig:
             raise ValueError("n must be >= 1 and half_extent_m > 0")
         if self.plane_dist_m is not None and not self.plane_dist_m > 0:
             raise ValueError(f"plane_dist_m must be > 0, got {self.plane_dist_m}")
-        if self.plane_time_s is not None and not self.plane_time_s > 0:
+        if self.plane_time_s is not None and not 0 < self.plane_time_s < math.inf:
             raise ValueError(f"plane_time_s must be > 0, got {self.plane_time_s}")
 
 

@@ -126,11 +126,12 @@ def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: np.n
     lat (K, N, 3): obstacle centres at lattice steps 0 .. K−1 (linearly interpolated in
     between); out (C, J). Between two samples both the vehicle and the obstacle move linearly,
     so the closest approach in an interval is the distance of the relative segment to 0 (exact).
-    A sphere's centres at a candidate's sample times are reused for the next candidate when its
-    times are the same (SPS: every waypoint is on one sphere, so every path has the same times).
+    A sphere's centres at a candidate's sample times are reused for a later candidate with the
+    same times (SPS: every waypoint is on one sphere, so every path has the same times).
     A candidate whose samples' box stays farther than ``pad`` + radius from a sphere's swept box
-    (``cmin``, ``cmax`` (N, 3): its centre over the paths' whole time span) skips that sphere:
-    it could only give a clearance above ``pad``, as for the static kernels."""
+    (``cmin``, ``cmax`` (N, 3): its centre over every lattice row the interpolation reads, up to
+    floor(max lattice_x) + 1, as :func:`dynamic_pieces` passes them) skips that sphere: it could
+    only give a clearance above ``pad``, as for the static kernels."""
     C, J1 = lattice_x.shape
     cen = np.empty((J1, 3))
     plo, phi = np.empty((C, 3)), np.empty((C, 3))

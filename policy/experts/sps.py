@@ -57,7 +57,7 @@ SPS_PRESETS: dict[str, dict] = {
 class SpsConfig:
     phi_max_rad: float = PHI_MAX_DEFAULT  # paper: π/15
     n_per_direction: int = 8  # n/2 in the paper
-    n_directions: int = 4  # principal directions θ in sphere scenes, evenly spaced from -π/2; the paper: 4 (the forest: left/right)
+    n_directions: int = 4  # principal directions θ in sphere scenes (a multiple of 4), evenly spaced from -π/2; the paper: 4 (the forest: left/right)
     directions: str = "paper"  # "paper": up/down/left/right for spheres, left/right in forest; "xy": left/right always
     axis: str = "course"  # sampling axis: "course" (+x) or "velocity" (current velocity)
     radius_m: float | None = None  # None: v_set · radius_time_s (the paper: v_set, the distance of one second)
@@ -70,13 +70,13 @@ class SpsConfig:
     def __post_init__(self) -> None:
         if self.directions not in ("paper", "xy"):
             raise ValueError(f"directions must be 'paper' or 'xy', got {self.directions!r}")
-        if self.n_directions < 2:
-            raise ValueError(f"n_directions must be >= 2, got {self.n_directions}")
+        if not isinstance(self.n_directions, int) or self.n_directions < 4 or self.n_directions % 4:
+            raise ValueError(f"n_directions must be a multiple of 4 (up, down, left and right included), got {self.n_directions!r}")
         if self.n_per_direction < 1 or not 0 < self.phi_max_rad < math.pi / 2:
             raise ValueError("n_per_direction must be >= 1 and phi_max_rad in (0, π/2)")
         if self.radius_m is not None and not self.radius_m > 0:
             raise ValueError(f"radius_m must be > 0, got {self.radius_m}")
-        if not self.radius_time_s > 0:
+        if not 0 < self.radius_time_s < math.inf:
             raise ValueError(f"radius_time_s must be > 0, got {self.radius_time_s}")
 
 

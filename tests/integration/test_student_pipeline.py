@@ -107,7 +107,12 @@ def test_that_an_expert_without_an_xy_mode_is_refused_for_xy_labels(tmp_path):
         CollectConfig(out_dir=tmp_path, expert="grid")
     assert CollectConfig(out_dir=tmp_path, expert="grid", expert_directions="paper").make_expert().name == "grid"
     sps = CollectConfig(out_dir=tmp_path).make_expert()
-    assert (sps.cfg.directions, sps.cfg.phi_max_rad) == ("xy", 1.3)
+    assert (sps.cfg.directions, sps.cfg.phi_max_rad, sps.cfg.radius_time_s) == ("xy", 1.3, 1.0)
+    # the 3-D SPS labeller records its sphere's look-ahead (2.5 s since session 15), the xy one does not
+    assert "sps_radius_time_s" not in CollectConfig(out_dir=tmp_path).labeller()
+    assert CollectConfig(out_dir=tmp_path, expert_directions="paper").labeller()["sps_radius_time_s"] == 2.5
+    seen = CollectConfig(out_dir=tmp_path, expert_directions="paper", expert_options=(("view", "camera"),))
+    assert seen.labeller()["sps_radius_time_s"] == 2.5
 
 
 def test_that_expert_options_reach_the_labeller_and_a_dataset_keeps_one_labeller(tmp_path):

@@ -53,6 +53,24 @@ def test_that_the_compiled_clearance_equals_the_numpy_reference(spec, path_model
         _compare(ref.piece_clearance(p, v0, d, length, t_s, speed), fast.piece_clearance(p, v0, d, length, t_s, speed))
 
 
+@pytest.mark.parametrize("spec", ["mixed:2000012", "mixed:2000016"])
+def test_that_moving_spheres_skipped_per_candidate_leave_same_time_paths_as_the_reference(spec):
+    """SPS's paths all have the same sample times (one sphere), so the moving spheres' centres
+    are cached across candidates while far candidates skip a sphere by its swept box
+    (kernels.dynamic_min): exact below the pad, against the numpy reference that skips nothing."""
+    scene = scene_from_spec(spec)
+    ref = ObstacleModel(scene, FeasibilityConfig(kernels="numpy"))
+    fast = ObstacleModel(scene, FeasibilityConfig(kernels="numba"))
+    rng = np.random.default_rng(11)
+    for _ in range(12):
+        p = np.array([rng.uniform(15.0, 45.0), rng.uniform(-6.0, 6.0), -rng.uniform(1.0, 9.0)])
+        v0 = np.array([rng.uniform(5.0, 17.0), rng.uniform(-3.0, 3.0), rng.uniform(-1.0, 1.0)])
+        d, _ = _candidates(rng, 40)
+        length = np.full(len(d), rng.uniform(10.0, 42.5))  # one waypoint sphere: equal times
+        t_s, speed = rng.uniform(0.0, 20.0), rng.uniform(5.0, 17.0)
+        _compare(ref.piece_clearance(p, v0, d, length, t_s, speed), fast.piece_clearance(p, v0, d, length, t_s, speed))
+
+
 @pytest.mark.parametrize("spec", ["mixed:2000014", "forest:2000015"])
 def test_that_per_candidate_starts_and_times_match_the_reference(spec):
     """The dead-end check's continuations start at each candidate's own point, velocity and time."""

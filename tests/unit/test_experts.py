@@ -8,7 +8,7 @@ import pytest
 
 from policy.experts import GridExpert, SpsConfig, SpsExpert, make_policy
 from policy.experts.common import FeasibilityConfig, relax_and_select, relax_horizon_and_select
-from policy.experts.sps import PHI_MAX_DEFAULT, PHI_MAX_PAPER, SPS_PRESETS, sps_angles, sps_waypoints
+from policy.experts.sps import PHI_MAX_DEFAULT, PHI_MAX_PAPER, SPS_PRESETS, THETAS_SPHERES, sps_angles, sps_waypoints
 from policy.interface import Observation
 from policy.sweep import wilson_interval
 from sitl.msgs import VehicleState
@@ -66,12 +66,15 @@ def test_that_eight_principal_directions_add_the_diagonals_at_the_same_polar_ang
     np.testing.assert_allclose(rel[diag, 1], rel[diag, 2], atol=1e-9)
     np.testing.assert_allclose(rel[diag, 1], V_SET * np.sin(np.linspace(0.0, 0.3, 12)) / math.sqrt(2), atol=1e-9)
     # four directions are the paper's, and the forest keeps left/right whatever n_directions is
-    np.testing.assert_array_equal(sps_angles(SpsConfig(n_directions=4), False)[1], sps_angles(SpsConfig(), False)[1])
+    np.testing.assert_allclose(-math.pi / 2 + 2 * math.pi * np.arange(4) / 4, THETAS_SPHERES, atol=1e-15)
+    np.testing.assert_array_equal(np.unique(sps_angles(SpsConfig(), False)[1]), np.sort(THETAS_SPHERES))
     assert set(np.round(sps_angles(pol.cfg, forest=True)[1], 9)) == {0.0, round(math.pi, 9)}
-    with pytest.raises(ValueError, match="n_directions"):
-        SpsConfig(n_directions=1)
-    with pytest.raises(ValueError, match="radius_time_s"):
-        SpsConfig(radius_time_s=0.0)
+    for bad in (2, 6, 8.0):
+        with pytest.raises(ValueError, match="n_directions"):
+            SpsConfig(n_directions=bad)
+    for bad in (0.0, math.inf):
+        with pytest.raises(ValueError, match="radius_time_s"):
+            SpsConfig(radius_time_s=bad)
 
 
 def test_that_a_sphere_on_the_straight_path_blocks_the_straight_candidates_and_the_choice_clears_it():
