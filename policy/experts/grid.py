@@ -39,7 +39,7 @@ class GridConfig:
         if self.plane_dist_m is not None and not self.plane_dist_m > 0:
             raise ValueError(f"plane_dist_m must be > 0, got {self.plane_dist_m}")
         if self.plane_time_s is not None and not 0 < self.plane_time_s < math.inf:
-            raise ValueError(f"plane_time_s must be > 0, got {self.plane_time_s}")
+            raise ValueError(f"plane_time_s must be finite and > 0, got {self.plane_time_s}")
 
 
 def grid_offsets(cfg: GridConfig) -> np.ndarray:
@@ -57,10 +57,14 @@ class GridExpert(CandidateExpert):
         self.cfg = cfg
         self._off = grid_offsets(cfg)
 
+    @property
+    def plane_m(self) -> float:
+        """Distance of the plane ahead: v_set · plane_time_s, else plane_dist_m, else v_set."""
+        c = self.cfg
+        if c.plane_time_s is not None:
+            return self.v_set_m_s * c.plane_time_s
+        return c.plane_dist_m if c.plane_dist_m is not None else self.v_set_m_s
+
     def waypoint_offsets(self, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
         fwd, lat, vert = axes
-        if self.cfg.plane_time_s is not None:
-            dist = self.v_set_m_s * self.cfg.plane_time_s
-        else:
-            dist = self.cfg.plane_dist_m if self.cfg.plane_dist_m is not None else self.v_set_m_s
-        return dist * fwd + self._off[:, :1] * lat + self._off[:, 1:] * vert
+        return self.plane_m * fwd + self._off[:, :1] * lat + self._off[:, 1:] * vert

@@ -143,9 +143,9 @@ def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: np.n
             plo[ci, ax], phi[ci, ax] = lo_, hi_
     for n in near:
         rn = r[n]
+        reach = pad + rn
         filled = -1  # the candidate whose sample times the centres in cen are for
         for ci in range(C):
-            reach = pad + rn
             if (cmax[n, 0] < plo[ci, 0] - reach or cmin[n, 0] > phi[ci, 0] + reach or cmax[n, 1] < plo[ci, 1] - reach
                     or cmin[n, 1] > phi[ci, 1] + reach or cmax[n, 2] < plo[ci, 2] - reach or cmin[n, 2] > phi[ci, 2] + reach):
                 continue

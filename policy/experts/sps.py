@@ -47,8 +47,8 @@ SPS_PRESETS: dict[str, dict] = {
     # its sphere stays r = max(v_set, 8 m) (1 s of flight), the labeller of every dataset so far
     "student_xy": dict(directions="xy", phi_max_rad=1.3, n_per_direction=12, radius_time_s=1.0),
     # not in the paper (session 15): eight principal directions (the diagonals too) of 12 samples
-    # to 0.3 rad, 96 waypoints; more successes at speed than the default's 32, at about three
-    # times its planning time (README.md, "Look-ahead and sampling")
+    # to 0.3 rad, 96 waypoints; more successes at speed than the default's 32, at a higher
+    # planning time per decision (measured in README.md, "Look-ahead and sampling")
     "dense": dict(n_directions=8, phi_max_rad=0.3, n_per_direction=12),
 }
 
@@ -77,16 +77,14 @@ class SpsConfig:
         if self.radius_m is not None and not self.radius_m > 0:
             raise ValueError(f"radius_m must be > 0, got {self.radius_m}")
         if not 0 < self.radius_time_s < math.inf:
-            raise ValueError(f"radius_time_s must be > 0, got {self.radius_time_s}")
+            raise ValueError(f"radius_time_s must be finite and > 0, got {self.radius_time_s}")
 
 
 def sps_angles(cfg: SpsConfig, forest: bool) -> tuple[np.ndarray, np.ndarray]:
     """(φ, θ) of every waypoint, direction-major: θ outer, φ = 0 .. φ_max inner."""
     if forest or cfg.directions == "xy":
         thetas = THETAS_FOREST
-    elif cfg.n_directions == 4:
-        thetas = THETAS_SPHERES
-    else:
+    else:  # n_directions = 4 gives THETAS_SPHERES, the paper's, bit for bit (tested)
         thetas = tuple(-math.pi / 2 + 2 * math.pi * k / cfg.n_directions for k in range(cfg.n_directions))
     phis = np.linspace(0.0, cfg.phi_max_rad, cfg.n_per_direction)
     return np.tile(phis, len(thetas)), np.repeat(np.asarray(thetas), len(phis))

@@ -66,7 +66,7 @@ def test_that_eight_principal_directions_add_the_diagonals_at_the_same_polar_ang
     np.testing.assert_allclose(rel[diag, 1], rel[diag, 2], atol=1e-9)
     np.testing.assert_allclose(rel[diag, 1], V_SET * np.sin(np.linspace(0.0, 0.3, 12)) / math.sqrt(2), atol=1e-9)
     # four directions are the paper's, and the forest keeps left/right whatever n_directions is
-    np.testing.assert_allclose(-math.pi / 2 + 2 * math.pi * np.arange(4) / 4, THETAS_SPHERES, atol=1e-15)
+    assert sps_angles(SpsConfig(), False)[1][::8].tolist() == list(THETAS_SPHERES)  # the paper's, bit for bit
     np.testing.assert_array_equal(np.unique(sps_angles(SpsConfig(), False)[1]), np.sort(THETAS_SPHERES))
     assert set(np.round(sps_angles(pol.cfg, forest=True)[1], 9)) == {0.0, round(math.pi, 9)}
     for bad in (2, 6, 8.0):
