@@ -92,8 +92,10 @@ class CollectConfig:
         out = {"policy": self.expert, "expert_directions": self.expert_directions,
                "expert_options": {k: v for k, v in self.expert_options}}
         if self.expert == "sps" and self.expert_directions == "paper":
-            expert = self.make_expert()
-            out["sps_radius_time_s"] = getattr(expert, "inner", expert).cfg.radius_time_s  # inner: view-limited
+            from policy.experts import VIEW_OPTIONS, sps_config
+
+            kw = {k: v for k, v in self.expert_options if k not in VIEW_OPTIONS}
+            out["sps_radius_time_s"] = sps_config(**kw).radius_time_s
         return out
 
 

@@ -25,7 +25,7 @@ from policy.experts.sps import SPS_PRESETS, SpsConfig, SpsExpert
 from policy.experts.vitfly import VitflyConfig, VitflyExpert
 from policy.interface import Policy
 
-__all__ = ["SPS_PRESETS", "make_policy", "POLICIES", "SpsExpert", "SpsConfig", "GridExpert", "GridConfig",
+__all__ = ["SPS_PRESETS", "VIEW_OPTIONS", "make_policy", "sps_config", "POLICIES", "SpsExpert", "SpsConfig", "GridExpert", "GridConfig",
            "VitflyExpert", "VitflyConfig", "PlannedExpert", "PlannedConfig", "FeasibilityConfig", "ScoreConfig",
            "StraightLine"]
 
@@ -54,12 +54,20 @@ def _build_config(cls: type, kw: dict[str, Any]) -> Any:
     return cls(**flat)
 
 
-def _sps(preset: str | None = None, **kw: Any) -> Policy:
+VIEW_OPTIONS = ("view", "view_memory_s")  # make_policy's wrapper options, not fields of a config
+
+
+def sps_config(preset: str | None = None, **kw: Any) -> SpsConfig:
+    """The SpsConfig that ``make_policy("sps", preset=..., **kw)`` builds (no view options)."""
     if preset is not None:
         if preset not in SPS_PRESETS:
             raise ValueError(f"unknown SPS preset {preset!r}; known: {', '.join(SPS_PRESETS)}")
         kw = {**SPS_PRESETS[preset], **kw}
-    return SpsExpert(_build_config(SpsConfig, kw))
+    return _build_config(SpsConfig, kw)
+
+
+def _sps(preset: str | None = None, **kw: Any) -> Policy:
+    return SpsExpert(sps_config(preset, **kw))
 
 
 def _grid(**kw: Any) -> Policy:

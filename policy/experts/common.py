@@ -105,6 +105,9 @@ class FeasibilityConfig:
             raise ValueError("vehicle_radius_m and max_relax_steps must be >= 0, dyn_dt_s > 0")
 
 
+CONTINUITY_REFS = ("previous", "velocity")
+
+
 @dataclass(frozen=True)
 class ScoreConfig:
     """score = w_goal s_goal + w_safety s_safety + w_x_offset (1 - x_off) - w_y_offset κ y_off
@@ -118,7 +121,10 @@ class ScoreConfig:
     Not in the paper: s_cont = (1 + cos∠(d, d_prev)) / 2, d_prev the direction chosen at the
     previous decision (0.5 for every candidate at the first one), so that a plan re-made 30 times
     a second does not swap between two near-equal dodges; ``w_continuity`` = 0 (the paper) is off
-    (measured in README.md)."""
+    (measured in README.md). ``continuity_ref="velocity"`` takes d_prev from the vehicle's
+    measured velocity instead (horizontal speed over 0.5 m/s, else no term): the tie-break then
+    depends only on the observed state, which a student also gets, so its labels keep to the side
+    the vehicle is already moving to without hidden memory (policy/experts/README.md)."""
 
     w_goal: float = 0.2
     w_safety: float = 0.4
@@ -129,10 +135,21 @@ class ScoreConfig:
     lateral_norm_m: float = 10.0  # course half-width
     vertical_norm_m: float = 5.0  # half the course's altitude range
     w_continuity: float = 0.0  # not in the paper (0 = off): the previous decision's direction
+    continuity_ref: str = "previous"  # or "velocity": d_prev from the measured velocity
 
     def __post_init__(self) -> None:
         if min(self.safety_norm_m, self.lateral_norm_m, self.vertical_norm_m) <= 0:
             raise ValueError("score normalisation distances must be > 0")
+        if self.continuity_ref not in CONTINUITY_REFS:
+            raise ValueError(f"continuity_ref must be one of {CONTINUITY_REFS}, got {self.continuity_ref!r}")
+
+
+def velocity_direction(vel_ned_m_s: np.ndarray, min_speed_m_s: float = 0.5) -> np.ndarray:
+    """Unit direction of the velocity, or zeros (no continuity term) below ``min_speed_m_s``
+    horizontally (hovering: the direction is noise)."""
+    v = np.asarray(vel_ned_m_s, dtype=np.float64)
+    n = float(np.linalg.norm(v))
+    return v / n if math.hypot(v[0], v[1]) > min_speed_m_s else np.zeros(3)
 
 
 def frame_axes(axis_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -683,6 +700,8 @@ class CandidateExpert:
         v0 = np.array(obs.state.vel_ned_m_s, dtype=np.float64)
         axis = self.sampling_axis(v0)
         axes = COURSE_FRAME if axis is COURSE_AXIS else frame_axes(axis)
+        if self.score_cfg.continuity_ref == "velocity":
+            self.prev_dir = velocity_direction(v0)
         ev = self._evaluate(obs, p, v0, axis, self.waypoints(p, axes), self._first)
         self.select(ev)
         self.last = ev

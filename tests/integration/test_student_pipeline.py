@@ -113,6 +113,10 @@ def test_that_an_expert_without_an_xy_mode_is_refused_for_xy_labels(tmp_path):
     assert CollectConfig(out_dir=tmp_path, expert_directions="paper").labeller()["sps_radius_time_s"] == 2.5
     seen = CollectConfig(out_dir=tmp_path, expert_directions="paper", expert_options=(("view", "camera"),))
     assert seen.labeller()["sps_radius_time_s"] == 2.5
+    for opts, t_s in (((("preset", "paper"),), 1.0), ((("radius_time_s", 1.5), ("view", "camera")), 1.5)):
+        cfg = CollectConfig(out_dir=tmp_path, expert_directions="paper", expert_options=opts)
+        expert = cfg.make_expert()  # the labeller's record is what the expert it builds flies
+        assert cfg.labeller()["sps_radius_time_s"] == t_s == getattr(expert, "inner", expert).cfg.radius_time_s
 
 
 def test_that_expert_options_reach_the_labeller_and_a_dataset_keeps_one_labeller(tmp_path):

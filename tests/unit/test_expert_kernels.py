@@ -71,6 +71,33 @@ def test_that_moving_spheres_skipped_per_candidate_leave_same_time_paths_as_the_
         _compare(ref.piece_clearance(p, v0, d, length, t_s, speed), fast.piece_clearance(p, v0, d, length, t_s, speed))
 
 
+def test_that_a_candidate_beyond_pad_plus_radius_of_a_moving_spheres_swept_box_skips_it():
+    """kernels.dynamic_min on three straight paths past one sphere (radius 1 m, drifting +x at
+    1 m per lattice step from x = 20 m) with the pad at 2 m. The path through it and the one
+    passing 2.5 m from its centre (box 2.5 m < pad + radius = 3 m) get the exact closest
+    approach; the path 10 m to the side is beyond pad + radius, so its row is never written and
+    keeps its sentinel, where checking it would have given 9 m."""
+    from policy.experts import kernels
+
+    K, J = 6, 4
+    lat = np.array([[[20.0 + k, 0.0, -3.0]] for k in range(K)])  # (K, 1, 3)
+    r, pad = np.array([1.0]), 2.0
+    xs = np.linspace(10.0, 30.0, J + 1)
+    pos = np.stack([np.stack([xs, np.full(J + 1, y), np.full(J + 1, -3.0)], axis=1) for y in (0.0, 2.5, 10.0)])
+    lattice_x = np.tile(np.linspace(0.0, 4.0, J + 1), (3, 1))  # x 10 .. 30 m over steps 0 .. 4
+    out = np.full((3, J), 99.0)
+    cmin, cmax = lat[0].copy(), lat[K - 1].copy()  # swept box over every row read (0 .. 5)
+    kernels.dynamic_min(pos, lattice_x, lat, r, np.array([0]), out, cmin, cmax, pad)
+    # the sphere at 20 + k m, the vehicle at 10 + 5 k m: level at k = 2.5, inside piece 2 (k = 2 .. 3)
+    assert out[0, 2] == pytest.approx(-1.0, abs=1e-12)
+    assert out[0, 1] == pytest.approx(2.0 - 1.0, abs=1e-12)  # at k = 2: 2 m apart
+    assert out[1, 2] == pytest.approx(2.5 - 1.0, abs=1e-12)
+    np.testing.assert_array_equal(out[2], 99.0)  # skipped: untouched
+    ref = np.full((1, J), 99.0)
+    kernels.dynamic_min(pos[2:], lattice_x[2:], lat, r, np.array([0]), ref, cmin, cmax, pad=1e3)  # no skip
+    assert ref.min() == pytest.approx(10.0 - 1.0, abs=1e-12)
+
+
 @pytest.mark.parametrize("spec", ["mixed:2000014", "forest:2000015"])
 def test_that_per_candidate_starts_and_times_match_the_reference(spec):
     """The dead-end check's continuations start at each candidate's own point, velocity and time."""

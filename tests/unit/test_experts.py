@@ -296,6 +296,40 @@ def test_that_the_continuity_term_keeps_the_previous_side_of_a_symmetric_dodge(k
         np.testing.assert_allclose(pol.prev_dir[:2], d, atol=1e-9)
 
 
+def test_that_velocity_continuity_scores_against_the_measured_velocity_not_the_previous_decision():
+    """continuity_ref="velocity": d_prev is the measured velocity's unit direction, whatever the
+    previous decision was (set to the other side here). The scores are those of the previous-
+    decision rule given that direction, and differ from the paper's (w_continuity = 0) by
+    w · s_cont(velocity) exactly. Hovering (under 0.5 m/s horizontally) s_cont is 0.5 for all."""
+    centre = np.array([18.0, 0.0, -3.0])
+    w = 0.3
+    for side in (1.0, -1.0):
+        vel = (V_SET * math.cos(0.2), side * V_SET * math.sin(0.2), 0.0)
+        u = np.asarray(vel) / np.linalg.norm(vel)
+        scores = {}
+        for name, kw, prev in (("velocity", {"w_continuity": w, "continuity_ref": "velocity"}, -u),
+                               ("previous", {"w_continuity": w}, u), ("paper", {}, u)):
+            pol = make_policy("sps", directions="xy", **kw)
+            pol.reset(_scene(centre, [0.8]), V_SET)
+            pol.prev_dir = prev.copy()
+            pol.act(_obs(vel=vel))
+            scores[name] = pol.last.score
+        rel = pol.last.waypoints_ned_m - np.array(POS)
+        s_cont = 0.5 * (1 + rel @ u / np.linalg.norm(rel, axis=1))
+        np.testing.assert_allclose(scores["velocity"], scores["previous"], atol=1e-12)
+        np.testing.assert_allclose(scores["velocity"] - scores["paper"], w * s_cont, atol=1e-9)
+    hover = {}
+    for name, kw in (("velocity", {"w_continuity": w, "continuity_ref": "velocity"}), ("paper", {})):
+        pol = make_policy("sps", directions="xy", **kw)
+        pol.reset(_scene(centre, [0.8]), V_SET)
+        pol.prev_dir = np.array([math.cos(0.4), math.sin(0.4), 0.0])
+        pol.act(_obs(vel=(0.3, 0.3, 0.0)))  # 0.42 m/s
+        hover[name] = pol.last.score
+    np.testing.assert_allclose(hover["velocity"] - hover["paper"], w * 0.5, atol=1e-9)
+    with pytest.raises(ValueError, match="continuity_ref"):
+        make_policy("sps", continuity_ref="heading")
+
+
 @pytest.mark.parametrize("kw, v_set, dist", [({}, 17.0, 8.0), ({"plane_time_s": 2.5}, 17.0, 42.5),
                                              ({"plane_time_s": 2.5}, 5.0, 12.5), ({"plane_dist_m": None}, 9.0, 9.0)])
 def test_that_the_grid_plane_is_8_m_ahead_or_v_set_times_plane_time_s(kw, v_set, dist):
