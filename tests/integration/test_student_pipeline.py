@@ -127,6 +127,9 @@ def test_that_expert_options_reach_the_labeller_and_a_dataset_keeps_one_labeller
     labeller = view.make_expert()
     assert isinstance(labeller, ViewLimited) and labeller.inner.cfg.phi_max_rad == 0.75
     assert labeller.inner.cfg.directions == "xy"  # still the xy preset underneath
+    tied = CollectConfig(out_dir=tmp_path, expert_options=(("w_continuity", 1.0), ("continuity_ref", "velocity")))
+    assert (tied.make_expert().score_cfg.w_continuity, tied.make_expert().score_cfg.continuity_ref) == (1.0, "velocity")
+    assert tied.labeller()["expert_options"] == {"w_continuity": 1.0, "continuity_ref": "velocity"}
     with pytest.raises(ValueError, match="has no option 'cone'"):
         collect(CollectConfig(out_dir=tmp_path / "bad", expert_options=(("cone", 1.0),)), jobs=[], progress=False)
     # a dataset of the default labeller (a shard recorded as tools/collect records it, without options)
