@@ -25,9 +25,9 @@ from policy.experts.sps import SPS_PRESETS, SpsConfig, SpsExpert
 from policy.experts.vitfly import VitflyConfig, VitflyExpert
 from policy.interface import Policy
 
-__all__ = ["SPS_PRESETS", "VIEW_OPTIONS", "make_policy", "sps_config", "POLICIES", "SpsExpert", "SpsConfig", "GridExpert", "GridConfig",
-           "VitflyExpert", "VitflyConfig", "PlannedExpert", "PlannedConfig", "FeasibilityConfig", "ScoreConfig",
-           "StraightLine"]
+__all__ = ["SPS_PRESETS", "VIEW_OPTIONS", "make_policy", "sps_config", "POLICIES", "SpsExpert", "SpsConfig",
+           "GridExpert", "GridConfig", "VitflyExpert", "VitflyConfig", "PlannedExpert", "PlannedConfig",
+           "FeasibilityConfig", "ScoreConfig", "StraightLine"]
 
 
 def _build_config(cls: type, kw: dict[str, Any]) -> Any:
@@ -97,8 +97,7 @@ def make_policy(name: str, **kw: Any) -> Policy:
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
     kw = dict(kw)
-    view = kw.pop("view", None)
-    memory_s = kw.pop("view_memory_s", None)
+    view, memory_s = (kw.pop(k, None) for k in VIEW_OPTIONS)
     if memory_s is not None and view is None:
         raise ValueError("view_memory_s needs a view (view=camera)")
     if name in ("sps", "grid", "plan"):

@@ -634,6 +634,8 @@ class CandidateExpert:
     def _evaluate(self, obs: Observation, p: np.ndarray, v0: np.ndarray, axis: np.ndarray, wp: np.ndarray,
                   first: np.ndarray | None) -> Evaluation:
         speed = max(self.commanded_speed(obs), self.feas_speed_floor())
+        if self.score_cfg.continuity_ref == "velocity":  # the continuity term's d_prev (ScoreConfig)
+            self.prev_dir = velocity_direction(v0)
         if self.model.compiled and self.feas.continuation_steps == 0:
             return self._decide(obs, p, v0, wp, speed, axis, np.arange(len(wp)) if first is None else first)
         seg = wp - p
@@ -700,8 +702,6 @@ class CandidateExpert:
         v0 = np.array(obs.state.vel_ned_m_s, dtype=np.float64)
         axis = self.sampling_axis(v0)
         axes = COURSE_FRAME if axis is COURSE_AXIS else frame_axes(axis)
-        if self.score_cfg.continuity_ref == "velocity":
-            self.prev_dir = velocity_direction(v0)
         ev = self._evaluate(obs, p, v0, axis, self.waypoints(p, axes), self._first)
         self.select(ev)
         self.last = ev

@@ -317,6 +317,11 @@ def test_that_velocity_continuity_scores_against_the_measured_velocity_not_the_p
         rel = pol.last.waypoints_ned_m - np.array(POS)
         s_cont = 0.5 * (1 + rel @ u / np.linalg.norm(rel, axis=1))
         np.testing.assert_allclose(scores["velocity"], scores["previous"], atol=1e-12)
+        again = make_policy("sps", directions="xy", w_continuity=w, continuity_ref="velocity")
+        again.reset(_scene(centre, [0.8]), V_SET)
+        again.prev_dir = -u
+        np.testing.assert_allclose(again.evaluate(_obs(vel=vel), pol.last.waypoints_ned_m).score, scores["velocity"],
+                                   atol=1e-12)  # evaluate() scores as act() does
         np.testing.assert_allclose(scores["velocity"] - scores["paper"], w * s_cont, atol=1e-9)
     hover = {}
     for name, kw in (("velocity", {"w_continuity": w, "continuity_ref": "velocity"}), ("paper", {})):
