@@ -94,7 +94,7 @@ class CollectConfig:
         if self.expert == "sps" and self.expert_directions == "paper":
             from policy.experts import VIEW_OPTIONS, sps_config
 
-            kw = {k: v for k, v in self.expert_options if k not in VIEW_OPTIONS}
+            kw = {k: v for k, v in self.expert_options if k not in ("seed", *VIEW_OPTIONS)}  # as make_policy
             out["sps_radius_time_s"] = sps_config(**kw).radius_time_s
         return out
 

@@ -58,7 +58,8 @@ VIEW_OPTIONS = ("view", "view_memory_s")  # make_policy's wrapper options, not f
 
 
 def sps_config(preset: str | None = None, **kw: Any) -> SpsConfig:
-    """The SpsConfig that ``make_policy("sps", preset=..., **kw)`` builds (no view options)."""
+    """The SpsConfig that ``make_policy("sps", preset=..., **kw)`` builds, without the options
+    that make_policy itself takes (the view's, ``seed``)."""
     if preset is not None:
         if preset not in SPS_PRESETS:
             raise ValueError(f"unknown SPS preset {preset!r}; known: {', '.join(SPS_PRESETS)}")

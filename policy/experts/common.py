@@ -30,6 +30,7 @@ from policy.interface import Command, Observation
 __all__ = [
     "FeasibilityConfig", "ScoreConfig", "ObstacleModel", "Evaluation", "CandidateExpert",
     "score_candidates", "relax_and_select", "relax_horizon_and_select", "frame_axes", "StraightLine",
+    "velocity_direction", "CONTINUITY_REFS",
 ]
 
 _BROAD_PAD_M = 2.5  # broad phase: obstacles farther than this from a path's box only saturate s_safety
@@ -145,8 +146,9 @@ class ScoreConfig:
 
 
 def velocity_direction(vel_ned_m_s: np.ndarray, min_speed_m_s: float = 0.5) -> np.ndarray:
-    """Unit direction of the velocity, or zeros (no continuity term) below ``min_speed_m_s``
-    horizontally (hovering: the direction is noise)."""
+    """The velocity's 3-D unit direction, or zeros below ``min_speed_m_s`` horizontally
+    (hovering: the direction is noise). As a continuity reference, zeros give every candidate
+    s_cont = 0.5, which leaves the choice unchanged."""
     v = np.asarray(vel_ned_m_s, dtype=np.float64)
     n = float(np.linalg.norm(v))
     return v / n if math.hypot(v[0], v[1]) > min_speed_m_s else np.zeros(3)
@@ -471,7 +473,8 @@ def score_candidates(p: np.ndarray, d: np.ndarray, length: np.ndarray, clearance
                      axis: np.ndarray, goal_ned: np.ndarray, course_alt_m: float,
                      cfg: ScoreConfig, prev_dir: np.ndarray | None = None) -> np.ndarray:
     """The paper's weighted score (C,) for candidate segments (see :class:`ScoreConfig`);
-    ``prev_dir`` the previous decision's unit direction (None or zeros: none yet)."""
+    ``prev_dir`` the continuity term's unit reference direction, the previous decision's or the
+    velocity's (``CandidateExpert.continuity_direction``; None or zeros: none, s_cont = 0.5)."""
     w = p + d * length[:, None]
     g = goal_ned - p
     g = g / max(math.sqrt(float(g @ g)), 1e-9)
@@ -602,7 +605,14 @@ class CandidateExpert:
         self._prm = decision_params(self.feas, self.score_cfg, self.model.course is not None)
         self._first: np.ndarray | None = None  # subclasses: self.coinciding() once their waypoints are set
         self._wp_axes: tuple | None = None  # the frame the cached waypoint offsets are for
-        self.prev_dir = np.zeros(3)  # unit direction of the last decision (ScoreConfig.w_continuity)
+        self.prev_dir = np.zeros(3)  # unit direction of the last decision (continuity_direction)
+
+    def continuity_direction(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
+        """d_prev of the continuity term (ScoreConfig): the last decision's direction, or with
+        ``continuity_ref="velocity"`` the measured velocity's (:func:`velocity_direction`)."""
+        if self.score_cfg.continuity_ref == "velocity":
+            return velocity_direction(vel_ned_m_s)
+        return self.prev_dir
 
     def sampling_axis(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
         if self.axis_mode == "velocity":
@@ -634,10 +644,9 @@ class CandidateExpert:
     def _evaluate(self, obs: Observation, p: np.ndarray, v0: np.ndarray, axis: np.ndarray, wp: np.ndarray,
                   first: np.ndarray | None) -> Evaluation:
         speed = max(self.commanded_speed(obs), self.feas_speed_floor())
-        if self.score_cfg.continuity_ref == "velocity":  # the continuity term's d_prev (ScoreConfig)
-            self.prev_dir = velocity_direction(v0)
+        prev = self.continuity_direction(v0)
         if self.model.compiled and self.feas.continuation_steps == 0:
-            return self._decide(obs, p, v0, wp, speed, axis, np.arange(len(wp)) if first is None else first)
+            return self._decide(obs, p, v0, wp, speed, axis, np.arange(len(wp)) if first is None else first, prev)
         seg = wp - p
         length = np.sqrt(np.einsum("ck,ck->c", seg, seg))
         d = seg / np.maximum(length, 1e-9)[:, None]
@@ -654,19 +663,19 @@ class CandidateExpert:
         clear = pieces.min(axis=1)
         goal = np.array([max(obs.goal_x_m, p[0] + float(length.max())), 0.0, -obs.hold_alt_m])
         def rescore(c: np.ndarray) -> np.ndarray:
-            return score_candidates(p, d, length, c, axis, goal, obs.hold_alt_m, self.score_cfg, self.prev_dir)
+            return score_candidates(p, d, length, c, axis, goal, obs.hold_alt_m, self.score_cfg, prev)
 
         return Evaluation(wp, clear, rescore(clear), piece_clearance_m=pieces, horizon_pieces=pieces.shape[1],
                           rescore=rescore)
 
     def _decide(self, obs: Observation, p: np.ndarray, v0: np.ndarray, wp: np.ndarray, speed: float,
-                axis: np.ndarray, first: np.ndarray) -> Evaluation:
+                axis: np.ndarray, first: np.ndarray, prev: np.ndarray) -> Evaluation:
         m = self.model
         if obs.t_s < 0 and len(m.dr):
             raise ValueError(f"dynamic obstacles are predicted from t = 0 on, asked for t = {obs.t_s} s")
         while True:
             pieces, clear, score, i, margin, k, h, rows = kernels.decide(
-                p, v0, wp, first, speed, obs.t_s, obs.goal_x_m, obs.hold_alt_m, axis, self._prm, self.prev_dir,
+                p, v0, wp, first, speed, obs.t_s, obs.goal_x_m, obs.hold_alt_m, axis, self._prm, prev,
                 self.feas.path_samples,
                 m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr)
             if i >= 0:

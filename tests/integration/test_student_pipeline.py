@@ -113,7 +113,8 @@ def test_that_an_expert_without_an_xy_mode_is_refused_for_xy_labels(tmp_path):
     assert CollectConfig(out_dir=tmp_path, expert_directions="paper").labeller()["sps_radius_time_s"] == 2.5
     seen = CollectConfig(out_dir=tmp_path, expert_directions="paper", expert_options=(("view", "camera"),))
     assert seen.labeller()["sps_radius_time_s"] == 2.5
-    for opts, t_s in (((("preset", "paper"),), 1.0), ((("radius_time_s", 1.5), ("view", "camera")), 1.5)):
+    for opts, t_s in (((("preset", "paper"),), 1.0), ((("radius_time_s", 1.5), ("view", "camera")), 1.5),
+                      ((("seed", 3),), 2.5)):  # make_policy takes seed (and drops it for SPS)
         cfg = CollectConfig(out_dir=tmp_path, expert_directions="paper", expert_options=opts)
         expert = cfg.make_expert()  # the labeller's record is what the expert it builds flies
         assert cfg.labeller()["sps_radius_time_s"] == t_s == getattr(expert, "inner", expert).cfg.radius_time_s
@@ -128,7 +129,8 @@ def test_that_expert_options_reach_the_labeller_and_a_dataset_keeps_one_labeller
     assert isinstance(labeller, ViewLimited) and labeller.inner.cfg.phi_max_rad == 0.75
     assert labeller.inner.cfg.directions == "xy"  # still the xy preset underneath
     tied = CollectConfig(out_dir=tmp_path, expert_options=(("w_continuity", 1.0), ("continuity_ref", "velocity")))
-    assert (tied.make_expert().score_cfg.w_continuity, tied.make_expert().score_cfg.continuity_ref) == (1.0, "velocity")
+    score = tied.make_expert().score_cfg
+    assert (score.w_continuity, score.continuity_ref) == (1.0, "velocity")
     assert tied.labeller()["expert_options"] == {"w_continuity": 1.0, "continuity_ref": "velocity"}
     with pytest.raises(ValueError, match="has no option 'cone'"):
         collect(CollectConfig(out_dir=tmp_path / "bad", expert_options=(("cone", 1.0),)), jobs=[], progress=False)

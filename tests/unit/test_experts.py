@@ -296,7 +296,8 @@ def test_that_the_continuity_term_keeps_the_previous_side_of_a_symmetric_dodge(k
         np.testing.assert_allclose(pol.prev_dir[:2], d, atol=1e-9)
 
 
-def test_that_velocity_continuity_scores_against_the_measured_velocity_not_the_previous_decision():
+@pytest.mark.parametrize("kernels", ["numba", "numpy"])
+def test_that_velocity_continuity_scores_against_the_measured_velocity_not_the_previous_decision(kernels):
     """continuity_ref="velocity": d_prev is the measured velocity's unit direction, whatever the
     previous decision was (set to the other side here). The scores are those of the previous-
     decision rule given that direction, and differ from the paper's (w_continuity = 0) by
@@ -309,7 +310,7 @@ def test_that_velocity_continuity_scores_against_the_measured_velocity_not_the_p
         scores = {}
         for name, kw, prev in (("velocity", {"w_continuity": w, "continuity_ref": "velocity"}, -u),
                                ("previous", {"w_continuity": w}, u), ("paper", {}, u)):
-            pol = make_policy("sps", directions="xy", **kw)
+            pol = make_policy("sps", directions="xy", kernels=kernels, **kw)
             pol.reset(_scene(centre, [0.8]), V_SET)
             pol.prev_dir = prev.copy()
             pol.act(_obs(vel=vel))
@@ -317,15 +318,16 @@ def test_that_velocity_continuity_scores_against_the_measured_velocity_not_the_p
         rel = pol.last.waypoints_ned_m - np.array(POS)
         s_cont = 0.5 * (1 + rel @ u / np.linalg.norm(rel, axis=1))
         np.testing.assert_allclose(scores["velocity"], scores["previous"], atol=1e-12)
-        again = make_policy("sps", directions="xy", w_continuity=w, continuity_ref="velocity")
+        again = make_policy("sps", directions="xy", w_continuity=w, continuity_ref="velocity", kernels=kernels)
         again.reset(_scene(centre, [0.8]), V_SET)
         again.prev_dir = -u
         np.testing.assert_allclose(again.evaluate(_obs(vel=vel), pol.last.waypoints_ned_m).score, scores["velocity"],
                                    atol=1e-12)  # evaluate() scores as act() does
+        np.testing.assert_array_equal(again.prev_dir, -u)  # and leaves the last decision's direction alone
         np.testing.assert_allclose(scores["velocity"] - scores["paper"], w * s_cont, atol=1e-9)
     hover = {}
     for name, kw in (("velocity", {"w_continuity": w, "continuity_ref": "velocity"}), ("paper", {})):
-        pol = make_policy("sps", directions="xy", **kw)
+        pol = make_policy("sps", directions="xy", kernels=kernels, **kw)
         pol.reset(_scene(centre, [0.8]), V_SET)
         pol.prev_dir = np.array([math.cos(0.4), math.sin(0.4), 0.0])
         pol.act(_obs(vel=(0.3, 0.3, 0.0)))  # 0.42 m/s
