@@ -92,10 +92,9 @@ class CollectConfig:
         out = {"policy": self.expert, "expert_directions": self.expert_directions,
                "expert_options": {k: v for k, v in self.expert_options}}
         if self.expert == "sps" and self.expert_directions == "paper":
-            from policy.experts import VIEW_OPTIONS, sps_config
+            from policy.experts import config_options, sps_config
 
-            kw = {k: v for k, v in self.expert_options if k not in ("seed", *VIEW_OPTIONS)}  # as make_policy
-            out["sps_radius_time_s"] = sps_config(**kw).radius_time_s
+            out["sps_radius_time_s"] = sps_config(**config_options("sps", dict(self.expert_options))).radius_time_s
         return out
 
 

@@ -25,8 +25,8 @@ from policy.experts.sps import SPS_PRESETS, SpsConfig, SpsExpert
 from policy.experts.vitfly import VitflyConfig, VitflyExpert
 from policy.interface import Policy
 
-__all__ = ["SPS_PRESETS", "VIEW_OPTIONS", "make_policy", "sps_config", "POLICIES", "SpsExpert", "SpsConfig",
-           "GridExpert", "GridConfig", "VitflyExpert", "VitflyConfig", "PlannedExpert", "PlannedConfig",
+__all__ = ["SPS_PRESETS", "VIEW_OPTIONS", "config_options", "make_policy", "sps_config", "POLICIES", "SpsExpert",
+           "SpsConfig", "GridExpert", "GridConfig", "VitflyExpert", "VitflyConfig", "PlannedExpert", "PlannedConfig",
            "FeasibilityConfig", "ScoreConfig", "StraightLine"]
 
 
@@ -55,11 +55,19 @@ def _build_config(cls: type, kw: dict[str, Any]) -> Any:
 
 
 VIEW_OPTIONS = ("view", "view_memory_s")  # make_policy's wrapper options, not fields of a config
+_DETERMINISTIC = ("sps", "grid", "plan")  # experts that the flight seed does not change
+
+
+def config_options(name: str, kw: dict[str, Any]) -> dict[str, Any]:
+    """``kw`` without the options that make_policy itself consumes: the view's, and ``seed`` for
+    the deterministic experts. What is left goes to the policy's config builder."""
+    drop = VIEW_OPTIONS + (("seed",) if name in _DETERMINISTIC else ())
+    return {k: v for k, v in kw.items() if k not in drop}
 
 
 def sps_config(preset: str | None = None, **kw: Any) -> SpsConfig:
-    """The SpsConfig that ``make_policy("sps", preset=..., **kw)`` builds, without the options
-    that make_policy itself takes (the view's, ``seed``)."""
+    """The SpsConfig that ``make_policy("sps", preset=..., **kw)`` builds (``kw`` as
+    :func:`config_options` leaves them)."""
     if preset is not None:
         if preset not in SPS_PRESETS:
             raise ValueError(f"unknown SPS preset {preset!r}; known: {', '.join(SPS_PRESETS)}")
@@ -97,13 +105,10 @@ def make_policy(name: str, **kw: Any) -> Policy:
     """A fresh policy by registry name (``sps``, ``grid``, ``vitfly``, ``plan``, ``straight``)."""
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
-    kw = dict(kw)
-    view, memory_s = (kw.pop(k, None) for k in VIEW_OPTIONS)
+    view, memory_s = kw.get("view"), kw.get("view_memory_s")
     if memory_s is not None and view is None:
         raise ValueError("view_memory_s needs a view (view=camera)")
-    if name in ("sps", "grid", "plan"):
-        kw.pop("seed", None)  # deterministic experts: the flight seed does not change them
-    policy = POLICIES[name](**kw)
+    policy = POLICIES[name](**config_options(name, kw))
     if view is None:
         return policy
     from policy.experts.visible import ViewLimited
