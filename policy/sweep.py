@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 from tqdm import tqdm
 
-__all__ = ["FlightSpec", "parse_option", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells", "cell_results",
+__all__ = ["FlightSpec", "parse_option", "parse_policy", "SweepSummary", "run_sweep", "run_flight", "load_results", "wilson_interval", "success_cells", "cell_results",
            "policy_label"]
 
 
@@ -46,6 +46,24 @@ def parse_option(text: str) -> tuple[str, Any]:
     if not (key and eq and value):
         raise ValueError(f"{text!r} is not KEY=VALUE")
     return key, _option_value(value)
+
+
+def parse_policy(text: str) -> tuple[str, tuple[tuple[str, Any], ...]]:
+    """A policy as tools/evaluate's ``--policy`` names it -> (registry name, sorted keywords):
+    ``PATH.onnx`` (an exported student: ``("student", (("model", absolute path),))``) or
+    ``NAME[:PRESET][,KEY=VALUE...]`` (keywords of policy.experts.make_policy, e.g.
+    ``sps:student_xy,w_continuity=0.3``). ValueError on an option that is not KEY=VALUE."""
+    if text.endswith(".onnx"):
+        return "student", (("model", str(Path(text).resolve())),)
+    head, *options = text.split(",")
+    name, _, preset = head.partition(":")
+    kw = [("preset", preset)] if preset else []
+    for opt in options:
+        try:
+            kw.append(parse_option(opt))
+        except ValueError as e:
+            raise ValueError(f"policy option {e} (in {text!r})") from None
+    return name, tuple(sorted(kw))
 
 
 def policy_label(policy: str, policy_kw: Mapping[str, Any]) -> str:
@@ -154,15 +172,8 @@ def run_flight(spec: FlightSpec, record_dir: str | None = None, flight_cfg: Any 
 
     cfg = replace(cfg, speed_m_s=float(spec.speed_m_s))
     frames = None
-    if spec.policy == "student":  # an exported ONNX model: policy_kw = (("model", path),)
-        from perception.sensor_head import SensorHeadConfig
-        from policy.frames import SensorFrames
-        from policy.runtime import OnnxPolicyRuntime
-        from policy.student import StudentPolicy
-
-        runtime = OnnxPolicyRuntime(dict(spec.policy_kw)["model"])
-        policy = StudentPolicy(runtime)
-        frames = SensorFrames(scene, SensorHeadConfig(network_size_px=runtime.image_size_px))
+    if spec.policy == "student":  # an exported ONNX model: policy_kw = (("model", path),), see _student
+        policy, frames = _student(dict(spec.policy_kw), scene)
     else:
         policy = make_policy(spec.policy, seed=spec.seed, **dict(spec.policy_kw))
     t0 = time.perf_counter()
@@ -174,11 +185,37 @@ def run_flight(spec: FlightSpec, record_dir: str | None = None, flight_cfg: Any 
                            "scene": spec.scene, "speed_m_s": float(spec.speed_m_s), "seed": spec.seed}
     out.update(res.summary())
     out.update(sim_s=sim_s, wall_s=wall, n_decisions=len(rec), record=None)
+    if hasattr(policy, "flight_summary"):  # policy.takeover.Takeover: the switch time and the shadow log
+        out.update(policy.flight_summary())
     if record_dir is not None:
         path = Path(record_dir) / (_SAFE.sub("_", spec.key) + ".parquet")
         res.save_record(path)
         out["record"] = str(path)
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+
+
+def _student(kw: dict[str, Any], scene: Any) -> tuple[Any, Any]:
+    """(policy, frame source) of a student spec: ``model`` (ONNX path), and optionally
+    ``takeover`` (an expert as :func:`parse_policy` reads it) with ``takeover_at_s`` (nav time of
+    the switch; default never): the student flies with that expert in its shadow and hands over
+    then (policy.takeover)."""
+    from perception.sensor_head import SensorHeadConfig
+    from policy.frames import SensorFrames
+    from policy.runtime import OnnxPolicyRuntime
+    from policy.student import StudentPolicy
+
+    kw = dict(kw)
+    runtime = OnnxPolicyRuntime(kw.pop("model"))
+    policy: Any = StudentPolicy(runtime)
+    if "takeover" in kw:
+        from policy.experts import make_policy
+        from policy.takeover import Takeover
+
+        name, ekw = parse_policy(str(kw.pop("takeover")))
+        policy = Takeover(policy, make_policy(name, **dict(ekw)), float(kw.pop("takeover_at_s", math.inf)))
+    if kw:
+        raise ValueError(f"unknown student option(s) {', '.join(sorted(kw))}; known: model, takeover, takeover_at_s")
+    return policy, SensorFrames(scene, SensorHeadConfig(network_size_px=runtime.image_size_px))
 
 
 def _worker(args: tuple[dict[str, Any], str | None]) -> dict[str, Any]:

@@ -14,6 +14,7 @@ from policy.model import StudentConfig
 from policy.runner import FlightConfig, fly
 from policy.runtime import OnnxPolicyRuntime
 from policy.student import StudentPolicy
+from policy.sweep import FlightSpec, run_flight
 from policy.train import TrainConfig, train
 from perception.sensor_head import SensorHeadConfig
 from sitl.world import scene_from_spec
@@ -89,6 +90,19 @@ def test_that_the_exported_student_flies_a_closed_loop_course(pipeline):
     assert len(result.record) > 10
     speeds = np.hypot(result.record.cmd_vx_m_s, result.record.cmd_vy_m_s)
     assert np.allclose(speeds, 5.0, atol=1e-4)  # unit xy output scaled by v_set
+
+
+def test_that_a_student_spec_hands_over_to_its_expert_at_the_set_time_and_logs_the_shadow(pipeline):
+    *_, onnx_path = pipeline
+    kw = {"model": str(onnx_path), "takeover": "sps:student_xy", "takeover_at_s": 1.0}
+    r = run_flight(FlightSpec("student", "static:2000001", 5.0, policy_kw=tuple(sorted(kw.items()))))
+    assert r["outcome"] in ("success", "collision", "out_of_bounds", "timeout"), r.get("message")
+    assert 1.0 <= r["switched_at_s"] < 1.0 + 1.0 / 30 + 1e-9
+    sh = r["shadow"]
+    assert len(sh["t_s"]) == len(sh["student_xy"]) == len(sh["expert_xy"]) == 30  # decisions at 0, 1/30, ..., 29/30 s
+    assert np.allclose(np.linalg.norm(sh["student_xy"], axis=1), 1.0, atol=1e-4)
+    with pytest.raises(ValueError, match="unknown student option.*bogus"):
+        run_flight(FlightSpec("student", "static:2000001", 5.0, policy_kw=(("bogus", 1), ("model", str(onnx_path)))))
 
 
 def test_that_a_dagger_round_lets_the_student_fly_while_the_expert_labels(pipeline):
