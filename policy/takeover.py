@@ -22,9 +22,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from policy.interface import Command, Observation, Policy
 
-__all__ = ["Takeover", "heading_agreement"]
+__all__ = ["Takeover", "clearance_agreement", "heading_agreement"]
 
 
 class Takeover:
@@ -35,7 +37,7 @@ class Takeover:
             raise ValueError(f"t_switch_s must be >= 0 (inf: never switch), got {t_switch_s}")
         self.student, self.expert = student, expert
         self.t_switch_s, self.shadow = float(t_switch_s), shadow
-        self._log: list[tuple[float, float, float, float, float]] = []
+        self._log: list[tuple[float, ...]] = []
         self.switched_at_s = math.nan
 
     def reset(self, scene: Any, v_set_m_s: float) -> None:
@@ -52,17 +54,40 @@ class Takeover:
         cmd = self.student.act(obs)
         if self.shadow:
             e = self.expert.act(obs)
-            self._log.append((obs.nav_t_s, *_unit_xy(cmd), *_unit_xy(e)))
+            self._log.append((obs.nav_t_s, *_unit_xy(cmd), *_unit_xy(e), *self._clearances(obs, cmd)))
         return cmd
+
+    def _clearances(self, obs: Observation, cmd: Command) -> tuple[float, float]:
+        """(the student's heading, the expert's choice): the predicted path clearance (m) the
+        expert's own check gives each, from this state (NaN for an expert without
+        ``evaluate``). The student's heading is checked as a waypoint at the distance of the
+        expert's chosen one, at the vehicle's altitude (the student flies xy, holding it)."""
+        inner = getattr(self.expert, "inner", self.expert)  # a view-limited expert: its visible obstacles
+        ev = getattr(inner, "last", None)
+        if not hasattr(inner, "evaluate") or ev is None or ev.index < 0:
+            return math.nan, math.nan
+        p = np.asarray(obs.state.pos_ned_m, dtype=np.float64)
+        r = float(np.linalg.norm(ev.waypoints_ned_m[ev.index] - p))
+        ux, uy = _unit_xy(cmd)
+        mine = inner.evaluate(obs, (p + r * np.array([ux, uy, 0.0]))[None])
+        return float(mine.clearance_m[0]), float(ev.clearance_m[ev.index])
 
     def flight_summary(self) -> dict[str, Any]:
         """``switched_at_s`` (nav time of the expert's first flown decision; None if it never
-        flew) and ``shadow``: the student's and the expert's unit xy headings at each decision
-        before the switch, as lists (``t_s``, ``student_xy``, ``expert_xy``; JSON-ready)."""
+        flew) and ``shadow``: at each decision before the switch, the student's and the
+        expert's unit xy headings and the predicted clearance of each (:meth:`_clearances`;
+        None where not finite), as lists (``t_s``, ``student_xy``, ``expert_xy``,
+        ``student_clearance_m``, ``expert_clearance_m``; JSON-ready)."""
         return {"switched_at_s": None if math.isnan(self.switched_at_s) else self.switched_at_s,
                 "shadow": {"t_s": [round(r[0], 4) for r in self._log],
                            "student_xy": [[round(r[1], 5), round(r[2], 5)] for r in self._log],
-                           "expert_xy": [[round(r[3], 5), round(r[4], 5)] for r in self._log]}}
+                           "expert_xy": [[round(r[3], 5), round(r[4], 5)] for r in self._log],
+                           "student_clearance_m": [_json_float(r[5]) for r in self._log],
+                           "expert_clearance_m": [_json_float(r[6]) for r in self._log]}}
+
+
+def _json_float(x: float) -> float | None:
+    return round(x, 4) if math.isfinite(x) else None
 
 
 def _unit_xy(cmd: Command) -> tuple[float, float]:
@@ -79,8 +104,6 @@ def heading_agreement(student_xy: Any, expert_xy: Any, dodge_y: float = 0.3) -> 
     ``follows`` (the student's y has the same sign and at least half the size), ``too_little``
     (|y| below half the expert's, on either side) and ``other_side`` (the opposite sign, at
     least half the size); the three add up to ``dodges``."""
-    import numpy as np
-
     s, e = np.asarray(student_xy, dtype=float).reshape(-1, 2), np.asarray(expert_xy, dtype=float).reshape(-1, 2)
     if s.shape != e.shape:
         raise ValueError(f"student_xy and expert_xy must have the same shape, got {s.shape} and {e.shape}")
@@ -91,3 +114,21 @@ def heading_agreement(student_xy: Any, expert_xy: Any, dodge_y: float = 0.3) -> 
     return {"n": int(len(s)), "mean_angle_deg": float(np.degrees(np.arccos(cos)).mean()) if len(s) else math.nan,
             "dodges": int(d.sum()), "follows": int(np.sum(big & (np.sign(sy) == np.sign(ey)))),
             "too_little": int(np.sum(~big)), "other_side": int(np.sum(big & (np.sign(sy) != np.sign(ey))))}
+
+
+def clearance_agreement(student_clearance_m: Any, expert_clearance_m: Any) -> dict[str, float | int]:
+    """The predicted path clearances of the student's headings and of the expert's choices at
+    the same decisions (:meth:`Takeover._clearances`; NaN/None entries are left out): ``n``,
+    ``student_blocked`` and ``expert_blocked`` (clearance <= 0: the path model touches an
+    obstacle), ``student_blocked_expert_clear`` (the student's heading touches one where the
+    expert's choice does not), and the median clearance of each."""
+    s = np.asarray([np.nan if x is None else x for x in np.ravel(student_clearance_m)], dtype=float)
+    e = np.asarray([np.nan if x is None else x for x in np.ravel(expert_clearance_m)], dtype=float)
+    if s.shape != e.shape:
+        raise ValueError(f"the two clearance lists must have the same length, got {s.shape} and {e.shape}")
+    ok = np.isfinite(s) & np.isfinite(e)
+    s, e = s[ok], e[ok]
+    return {"n": int(len(s)), "student_blocked": int(np.sum(s <= 0)), "expert_blocked": int(np.sum(e <= 0)),
+            "student_blocked_expert_clear": int(np.sum((s <= 0) & (e > 0))),
+            "student_median_m": float(np.median(s)) if len(s) else math.nan,
+            "expert_median_m": float(np.median(e)) if len(e) else math.nan}

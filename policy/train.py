@@ -38,7 +38,8 @@ from policy.history import lag_indices
 from policy.loss import binned_imitation_loss, imitation_loss
 from policy.model import StudentConfig, StudentNet, load_backbone_weights
 
-__all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene", "init_from_checkpoint", "InMemorySamples", "batch_loss"]
+__all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene", "init_from_checkpoint", "InMemorySamples", "batch_loss",
+           "late_sample_weights"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,13 @@ class TrainConfig:
     penalty_weight: float = 0.3  # the paper's 0.3
     init_from: Path | None = None  # a checkpoint whose tensors of matching name and shape start the model (fine-tuning)
     keep_epochs: bool = False  # also keep each epoch's weights as epoch_NNN.pt (closed-loop checkpoint choice)
+    # the last late_window_s of every flight that ended in a collision (expert or DAgger) is drawn
+    # late_weight times as often as the other samples: an epoch's batches are then drawn with
+    # replacement, each sample with probability proportional to its weight (late_sample_weights).
+    # 1.0 (default): every sample once per epoch in a random order, as before (not in the paper:
+    # tools/takeover found the student's flights lost in their last second, models/README.md)
+    late_weight: float = 1.0
+    late_window_s: float = 2.0
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
@@ -69,6 +77,8 @@ class TrainConfig:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         if not (self.penalty_horizon_s > 0 and self.penalty_weight >= 0):
             raise ValueError("penalty_horizon_s must be > 0 and penalty_weight >= 0")
+        if not (self.late_weight >= 1.0 and self.late_window_s > 0):
+            raise ValueError(f"late_weight must be >= 1 and late_window_s > 0, got {self.late_weight}, {self.late_window_s}")
 
 
 PRESETS = {
@@ -92,6 +102,21 @@ def split_by_scene(shards: list[dict], val_fraction: float, seed: int) -> tuple[
     train = [s["name"] for s in shards if s["scene"] not in val_scenes]
     val = [s["name"] for s in shards if s["scene"] in val_scenes]
     return train, val
+
+
+def late_sample_weights(shards: dict[str, dict[str, np.ndarray]], outcomes: dict[str, str], weight: float,
+                        window_s: float) -> np.ndarray:
+    """One weight per sample, in the order InMemorySamples concatenates ``shards``: ``weight``
+    for the samples within ``window_s`` of the last one of a flight whose outcome was
+    ``collision``, 1 for the others."""
+    out = []
+    for name, s in shards.items():
+        t = np.asarray(s["meta"][:, 0], dtype=np.float64)
+        w = np.ones(len(t))
+        if outcomes.get(name) == "collision" and len(t):
+            w[t >= t[-1] - window_s] = weight
+        out.append(w)
+    return np.concatenate(out) if out else np.zeros(0)
 
 
 class InMemorySamples:
@@ -242,7 +267,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     train_names, val_names = split_by_scene(manifest.shards, cfg.val_fraction, cfg.seed)
     shards = load_shards(manifest)
     hist = (cfg.model.history_frames, cfg.model.history_step_s)
-    tr = InMemorySamples({n: shards[n] for n in train_names if n in shards}, cfg.model.state_dim, *hist)
+    train_shards = {n: shards[n] for n in train_names if n in shards}
+    tr = InMemorySamples(train_shards, cfg.model.state_dim, *hist)
+    p_draw = None
+    if cfg.late_weight != 1.0:
+        w = late_sample_weights(train_shards, {s["name"]: s.get("outcome", "") for s in manifest.shards},
+                                cfg.late_weight, cfg.late_window_s)
+        p_draw = w / w.sum()
     va = InMemorySamples({n: shards[n] for n in val_names if n in shards}, cfg.model.state_dim, *hist)
     if len(tr) == 0:
         raise ValueError(f"{cfg.dataset_dir}: no usable training samples")
@@ -276,7 +307,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     row: dict = {}
     for epoch in range(start_epoch, cfg.epochs):
         model.train()
-        order = rng.permutation(len(tr))
+        order = rng.permutation(len(tr)) if p_draw is None else rng.choice(len(tr), size=len(tr), p=p_draw)
         n_steps = math.ceil(len(tr) / cfg.batch_size)
         if cfg.max_steps_per_epoch:
             n_steps = min(n_steps, cfg.max_steps_per_epoch)

@@ -1,6 +1,8 @@
 """Student issue acceptance: tiny collection -> short training -> ONNX export -> parity -> closed-loop flight."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -66,6 +68,17 @@ def test_that_training_wrote_metrics_checkpoints_and_a_curve(pipeline):
     for name in ("checkpoint.pt", "best.pt", "metrics.csv", "loss_curve.png", "train_info.json"):
         assert (root / "run" / name).is_file(), name
     assert len((root / "run" / "metrics.csv").read_text().strip().splitlines()) == 3
+
+
+def test_that_training_with_late_weighted_draws_runs_and_records_its_weighting(pipeline, tmp_path):
+    root, manifest, *_ = pipeline
+    cfg = TrainConfig(dataset_dir=root / "data", out_dir=tmp_path / "late",
+                      model=StudentConfig(image_size_px=SIZE, state_inputs="speed_alt_y", head="bins"), epochs=1,
+                      batch_size=16, max_steps_per_epoch=2, val_fraction=0.5, num_threads=2, late_weight=3.0)
+    row = train(cfg, progress=False)
+    assert np.isfinite(row["train_loss"])
+    info = json.loads((tmp_path / "late" / "train_info.json").read_text())
+    assert info["train_config"]["late_weight"] == "3.0" and info["train_config"]["late_window_s"] == "2.0"
 
 
 def test_that_onnxruntime_matches_torch_on_random_and_recorded_inputs(pipeline):

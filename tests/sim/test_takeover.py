@@ -9,7 +9,7 @@ import pytest
 from policy.experts import make_policy
 from policy.interface import Outcome
 from policy.runner import FlightConfig, fly
-from policy.takeover import Takeover, heading_agreement
+from policy.takeover import Takeover, clearance_agreement, heading_agreement
 from sitl.world import Scene, StaticSpheres
 
 RADIUS_M, CX_M, SPEED = 1.0, 30.0, 5.0
@@ -42,6 +42,13 @@ def test_that_the_expert_taking_over_before_the_collision_avoids_it_and_labelled
     assert far.sum() > 10 and np.all(np.abs(exp[far, 1]) < 1e-6)
     a = heading_agreement(stu, exp)
     assert a["dodges"] > 0 and a["too_little"] == a["dodges"] and a["follows"] == a["other_side"] == 0
+    # the expert's own check of the student's heading: straight at the sphere from the switch
+    # (7.5 m before it, a 12.5 m path) touches it; the expert's choice does not; far away both clear
+    cs, ce = np.array(s["shadow"]["student_clearance_m"]), np.array(s["shadow"]["expert_clearance_m"])
+    assert cs[-1] <= 0.0 < ce[-1]
+    assert np.all(cs[far] > 0.5) and np.all(ce[far] > 0.5)
+    c = clearance_agreement(cs, ce)
+    assert c["n"] == len(t) and c["expert_blocked"] == 0 and c["student_blocked"] == c["student_blocked_expert_clear"] > 0
 
 
 def test_that_heading_agreement_sorts_each_dodge_by_side_and_size():
@@ -60,3 +67,11 @@ def test_that_heading_agreement_sorts_each_dodge_by_side_and_size():
 def test_that_a_negative_switch_time_is_refused():
     with pytest.raises(ValueError, match="t_switch_s must be >= 0"):
         Takeover(make_policy("straight"), make_policy("sps"), -1.0)
+
+
+def test_that_clearance_agreement_counts_blocked_headings_and_skips_missing_ones():
+    c = clearance_agreement([-0.2, 0.4, None, 0.0, 1.0], [0.3, -0.1, 0.5, 0.2, 2.0])
+    assert (c["n"], c["student_blocked"], c["expert_blocked"], c["student_blocked_expert_clear"]) == (4, 2, 1, 2)
+    assert c["student_median_m"] == pytest.approx(0.2) and c["expert_median_m"] == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="same length"):
+        clearance_agreement([0.1], [0.1, 0.2])

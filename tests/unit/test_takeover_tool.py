@@ -40,6 +40,9 @@ def test_that_takeover_reflies_each_collision_from_the_switch_and_counts_what_it
         assert x["switched_at_s"] >= x["policy_kw"]["takeover_at_s"]
     a = table["agreement"]["last_window"]
     assert a["follows"] + a["too_little"] + a["other_side"] == a["dodges"] <= a["n"]
+    c = table["agreement"]["last_window_clearance"]  # every logged decision of an SPS expert has both clearances
+    assert c["n"] == a["n"] == sum(sum(t >= x["nav_time_s"] - 1.0 for t in x["shadow"]["t_s"]) for x in crashes)
+    assert c["student_blocked_expert_clear"] <= min(c["student_blocked"], c["n"] - c["expert_blocked"])
     assert "avoided, Δ = 1 s" in (tmp_path / "takeover.md").read_text()
 
 
