@@ -11,6 +11,8 @@ them to the manifest, so an interrupted collection resumes by skipping committed
 DAgger (option, ``dagger_model``): the exported student flies (its commands are executed) while
 the expert labels every state it visits; the shards join the same dataset under their own names
 (``..._dagger``). One call is one DAgger round: collect, train on the aggregate, export, repeat.
+With ``dagger_guard_m`` the expert also intervenes where the student's heading is blocked
+(CollectConfig; shards ``..._dagger_guard`` record ``guard_m`` and their ``interventions``).
 
 The labelling expert flies in the student's action space (decision, session 5): the student
 outputs a unit *xy* velocity and the altitude is held, so by default
@@ -62,6 +64,12 @@ class CollectConfig:
     first_seed: int = 0
     workers: int = max(1, (os.cpu_count() or 1))
     dagger_model: Path | None = None  # an exported student that drives while the expert labels
+    # with dagger_model: the expert's own command is flown instead of the student's at every
+    # decision where the expert's path check gives the student's heading a clearance <= this
+    # (m; policy.takeover.heading_clearance), so a flight goes on past the student's mistakes
+    # and its later states are labelled too (an intervention round, as in HG-DAgger; not in the
+    # paper). None: the student flies every decision (plain DAgger). Shards: ``..._dagger_guard``.
+    dagger_guard_m: float | None = None
     # more keywords of policy.experts.make_policy for the labeller, sorted (name, value) pairs,
     # e.g. (("view", "camera"),): the view-limited expert (policy.experts.visible)
     expert_options: tuple[tuple[str, Any], ...] = ()
@@ -72,6 +80,8 @@ class CollectConfig:
             raise ValueError("need at least one scene, repeat and speed")
         if self.expert_directions not in ("xy", "paper"):
             raise ValueError(f"expert_directions must be 'xy' or 'paper', got {self.expert_directions!r}")
+        if self.dagger_guard_m is not None and self.dagger_model is None:
+            raise ValueError("dagger_guard_m needs a dagger_model (the student the expert guards)")
         if self.expert_directions == "xy" and self.expert != "sps":
             raise ValueError(f"expert {self.expert!r} has no xy-only mode; use expert_directions='paper' "
                              "(--expert-directions paper) or the sps expert")
@@ -105,10 +115,12 @@ class Job:
     repeat: int
 
     dagger: bool = False
+    guarded: bool = False  # a DAgger flight with the expert's interventions (CollectConfig.dagger_guard_m)
 
     @property
     def name(self) -> str:
-        return f"{self.scene.replace(':', '-')}_v{self.speed_m_s:g}_r{self.repeat}" + ("_dagger" if self.dagger else "")
+        return (f"{self.scene.replace(':', '-')}_v{self.speed_m_s:g}_r{self.repeat}" + ("_dagger" if self.dagger else "")
+                + ("_guard" if self.guarded else ""))
 
 
 def make_jobs(cfg: CollectConfig) -> list[Job]:
@@ -121,7 +133,8 @@ def make_jobs(cfg: CollectConfig) -> list[Job]:
         kind, seed = cfg.kinds[i % k], seeds[i // k]
         for v in cfg.speeds_m_s:
             for r in range(cfg.repeats):
-                jobs.append(Job(f"{kind}:{seed}", v, r, dagger=cfg.dagger_model is not None))
+                jobs.append(Job(f"{kind}:{seed}", v, r, dagger=cfg.dagger_model is not None,
+                                guarded=cfg.dagger_guard_m is not None))
     return jobs
 
 
@@ -151,9 +164,10 @@ class _Recorder:
     or, with a ``driver`` (DAgger), executes the driver's command instead."""
 
     def __init__(self, expert, scene, writer: ShardWriter, noise_m_s: float, rng: np.random.Generator, k: int,
-                 driver=None) -> None:
+                 driver=None, guard_m: float | None = None) -> None:
         self.expert, self.scene, self.writer, self.noise, self.rng, self.k = expert, scene, writer, noise_m_s, rng, k
-        self.driver = driver
+        self.driver, self.guard_m = driver, guard_m
+        self.interventions = 0  # decisions the expert flew instead of the driver (guard_m)
         self.name = f"recorder({expert.name})"
 
     def reset(self, scene, v_set_m_s: float) -> None:
@@ -175,14 +189,21 @@ class _Recorder:
             np.array([obs.t_s, st.pos_ned_m[0], st.pos_ned_m[1], obs.v_set_m_s], np.float32),
         )
         if self.driver is not None:
-            return self.driver.act(obs)
+            mine = self.driver.act(obs)
+            if self.guard_m is not None:
+                from policy.takeover import heading_clearance
+
+                if heading_clearance(self.expert, obs, mine)[0] <= self.guard_m:
+                    self.interventions += 1
+                    return cmd
+            return mine
         if self.noise > 0:
             e = self.rng.normal(0.0, self.noise, 2)
             cmd = replace(cmd, vel_ned_m_s=(vx + e[0], vy + e[1], cmd.vel_ned_m_s[2]))
         return cmd
 
 
-def _run_job(args: tuple[CollectConfig, Job]) -> tuple[Job, str, int, dict, str]:
+def _run_job(args: tuple[CollectConfig, Job]) -> tuple[Job, str, int, dict, str, dict]:
     cfg, job = args
     from sitl.world import scene_from_spec
 
@@ -199,11 +220,13 @@ def _run_job(args: tuple[CollectConfig, Job]) -> tuple[Job, str, int, dict, str]
         driver = StudentPolicy(OnnxPolicyRuntime(cfg.dagger_model))
         if driver.runtime.image_size_px != cfg.image_size_px:
             raise ValueError(f"DAgger model is {driver.runtime.image_size_px} px, the dataset {cfg.image_size_px} px")
-    rec = _Recorder(cfg.make_expert(), scene, writer, noise, rng, cfg.k_obstacles, driver=driver)
+    rec = _Recorder(cfg.make_expert(), scene, writer, noise, rng, cfg.k_obstacles, driver=driver,
+                    guard_m=cfg.dagger_guard_m if job.guarded else None)
     result = fly(rec, scene, FlightConfig(speed_m_s=job.speed_m_s), frame_source=SensorFrames(scene, sensor))
     tmp = cfg.out_dir / f".{job.name}.{os.getpid()}.tmp"
     files = writer.write(tmp)
-    return job, str(tmp), len(writer), files, result.outcome.value
+    extra = {"guard_m": cfg.dagger_guard_m, "interventions": rec.interventions} if job.guarded else {}
+    return job, str(tmp), len(writer), files, result.outcome.value, extra
 
 
 def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = True) -> Manifest:
@@ -221,9 +244,9 @@ def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = 
     bar = tqdm(total=len(todo), desc="collect", unit="flight", disable=not progress)
 
     def commit(res) -> None:
-        job, tmp, n, files, outcome = res
+        job, tmp, n, files, outcome, extra = res
         info = {"scene": job.scene, "split": "train", "speed_m_s": job.speed_m_s, "repeat": job.repeat, **mine,
-                "driver": str(cfg.dagger_model) if job.dagger else cfg.expert, "outcome": outcome}
+                "driver": str(cfg.dagger_model) if job.dagger else cfg.expert, "outcome": outcome, **extra}
         manifest.commit(job.name, Path(tmp), n, files, info)
         bar.update(1)
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from policy.interface import Command, Observation, Policy
 
-__all__ = ["Takeover", "clearance_agreement", "heading_agreement"]
+__all__ = ["Takeover", "clearance_agreement", "heading_agreement", "heading_clearance"]
 
 
 class Takeover:
@@ -54,28 +54,13 @@ class Takeover:
         cmd = self.student.act(obs)
         if self.shadow:
             e = self.expert.act(obs)
-            self._log.append((obs.nav_t_s, *_unit_xy(cmd), *_unit_xy(e), *self._clearances(obs, cmd)))
+            self._log.append((obs.nav_t_s, *_unit_xy(cmd), *_unit_xy(e), *heading_clearance(self.expert, obs, cmd)))
         return cmd
-
-    def _clearances(self, obs: Observation, cmd: Command) -> tuple[float, float]:
-        """(the student's heading, the expert's choice): the predicted path clearance (m) the
-        expert's own check gives each, from this state (NaN for an expert without
-        ``evaluate``). The student's heading is checked as a waypoint at the distance of the
-        expert's chosen one, at the vehicle's altitude (the student flies xy, holding it)."""
-        inner = getattr(self.expert, "inner", self.expert)  # a view-limited expert: its visible obstacles
-        ev = getattr(inner, "last", None)
-        if not hasattr(inner, "evaluate") or ev is None or ev.index < 0:
-            return math.nan, math.nan
-        p = np.asarray(obs.state.pos_ned_m, dtype=np.float64)
-        r = float(np.linalg.norm(ev.waypoints_ned_m[ev.index] - p))
-        ux, uy = _unit_xy(cmd)
-        mine = inner.evaluate(obs, (p + r * np.array([ux, uy, 0.0]))[None])
-        return float(mine.clearance_m[0]), float(ev.clearance_m[ev.index])
 
     def flight_summary(self) -> dict[str, Any]:
         """``switched_at_s`` (nav time of the expert's first flown decision; None if it never
         flew) and ``shadow``: at each decision before the switch, the student's and the
-        expert's unit xy headings and the predicted clearance of each (:meth:`_clearances`;
+        expert's unit xy headings and the predicted clearance of each (:func:`heading_clearance`;
         None where not finite), as lists (``t_s``, ``student_xy``, ``expert_xy``,
         ``student_clearance_m``, ``expert_clearance_m``; JSON-ready)."""
         return {"switched_at_s": None if math.isnan(self.switched_at_s) else self.switched_at_s,
@@ -84,6 +69,23 @@ class Takeover:
                            "expert_xy": [[round(r[3], 5), round(r[4], 5)] for r in self._log],
                            "student_clearance_m": [_json_float(r[5]) for r in self._log],
                            "expert_clearance_m": [_json_float(r[6]) for r in self._log]}}
+
+
+def heading_clearance(expert: Any, obs: Observation, cmd: Command) -> tuple[float, float]:
+    """Right after ``expert.act(obs)``: (the xy heading of ``cmd``, the expert's choice) → the
+    predicted path clearance (m) that the expert's own check gives each from this state (NaN,
+    NaN for an expert without ``evaluate``). The heading is checked as a waypoint at the
+    distance of the expert's chosen one, at the vehicle's altitude (a student flies xy, holding
+    it). A view-limited expert checks against the obstacles it sees."""
+    inner = getattr(expert, "inner", expert)
+    ev = getattr(inner, "last", None)
+    if not hasattr(inner, "evaluate") or ev is None or ev.index < 0:
+        return math.nan, math.nan
+    p = np.asarray(obs.state.pos_ned_m, dtype=np.float64)
+    r = float(np.linalg.norm(ev.waypoints_ned_m[ev.index] - p))
+    ux, uy = _unit_xy(cmd)
+    mine = inner.evaluate(obs, (p + r * np.array([ux, uy, 0.0]))[None])
+    return float(mine.clearance_m[0]), float(ev.clearance_m[ev.index])
 
 
 def _json_float(x: float) -> float | None:
@@ -118,7 +120,7 @@ def heading_agreement(student_xy: Any, expert_xy: Any, dodge_y: float = 0.3) -> 
 
 def clearance_agreement(student_clearance_m: Any, expert_clearance_m: Any) -> dict[str, float | int]:
     """The predicted path clearances of the student's headings and of the expert's choices at
-    the same decisions (:meth:`Takeover._clearances`; NaN/None entries are left out): ``n``,
+    the same decisions (:func:`heading_clearance`; NaN/None entries are left out): ``n``,
     ``student_blocked`` and ``expert_blocked`` (clearance <= 0: the path model touches an
     obstacle), ``student_blocked_expert_clear`` (the student's heading touches one where the
     expert's choice does not), and the median clearance of each."""

@@ -129,6 +129,21 @@ def test_that_a_dagger_round_lets_the_student_fly_while_the_expert_labels(pipeli
     assert np.allclose(np.linalg.norm(arrays["label"], axis=1), 1.0, atol=1e-5)
 
 
+def test_that_a_guarded_dagger_round_lets_the_expert_fly_where_the_students_heading_is_blocked(pipeline):
+    root, *_, onnx_path = pipeline
+    cfg = CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1, dagger_model=onnx_path, dagger_guard_m=0.0)
+    m = collect(cfg, jobs=[Job("static:1", 5.0, 0, dagger=True, guarded=True)], progress=False)
+    shard = next(s for s in m.shards if s["name"] == "static-1_v5_r0_dagger_guard")
+    assert shard["driver"] == str(onnx_path) and shard["guard_m"] == 0.0
+    # a barely trained student keeps flying into the static scene's spheres (flying straight ends
+    # about 10 m in), so the expert must have flown some of the decisions, never all of them
+    assert 0 < shard["interventions"] < shard["n"]
+    arrays = load_shards(m, names=[shard["name"]])[shard["name"]]
+    assert np.allclose(np.linalg.norm(arrays["label"], axis=1), 1.0, atol=1e-5)
+    with pytest.raises(ValueError, match="dagger_guard_m needs a dagger_model"):
+        CollectConfig(out_dir=root / "x", dagger_guard_m=0.0)
+
+
 def test_that_an_expert_without_an_xy_mode_is_refused_for_xy_labels(tmp_path):
     with pytest.raises(ValueError, match="no xy-only mode"):
         CollectConfig(out_dir=tmp_path, expert="grid")
