@@ -30,6 +30,11 @@ __all__ = ["Takeover", "clearance_agreement", "heading_agreement", "heading_clea
 
 
 class Takeover:
+    """``student`` flies until nav time ``t_switch_s`` (inf: never), ``expert`` from then on.
+    ``shadow=False``: the expert decides only from the switch on and nothing is logged (session
+    16's development script did this; its view-limited takeover at Δ = 2 s avoided 7 of 17
+    static collisions where the shadowed expert avoids 6, models/README.md)."""
+
     name = "takeover"
 
     def __init__(self, student: Policy, expert: Policy, t_switch_s: float = math.inf, shadow: bool = True) -> None:

@@ -44,6 +44,7 @@ def test_that_takeover_reflies_each_collision_from_the_switch_and_counts_what_it
     assert c["n"] == a["n"] == sum(sum(t >= x["nav_time_s"] - 1.0 for t in x["shadow"]["t_s"]) for x in crashes)
     assert c["student_blocked_expert_clear"] <= min(c["student_blocked"], c["n"] - c["expert_blocked"])
     assert "avoided, Δ = 1 s" in (tmp_path / "takeover.md").read_text()
+    assert (tmp_path / "takeover.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_that_takeover_names_a_missing_model_and_a_bad_expert(tmp_path):
