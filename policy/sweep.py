@@ -176,6 +176,11 @@ def run_flight(spec: FlightSpec, record_dir: str | None = None, flight_cfg: Any 
         policy, frames = _student(dict(spec.policy_kw), scene)
     else:
         policy = make_policy(spec.policy, seed=spec.seed, **dict(spec.policy_kw))
+        if getattr(policy, "needs_frames", False):  # policy.reactive: the student's depth frames
+            from perception.sensor_head import SensorHeadConfig
+            from policy.frames import SensorFrames
+
+            frames = SensorFrames(scene, SensorHeadConfig())
     t0 = time.perf_counter()
     res = fly(policy, scene, cfg, frame_source=frames)
     wall = time.perf_counter() - t0

@@ -55,7 +55,7 @@ def _build_config(cls: type, kw: dict[str, Any]) -> Any:
 
 
 VIEW_OPTIONS = ("view", "view_memory_s")  # make_policy's wrapper options, not fields of a config
-_DETERMINISTIC = ("sps", "grid", "plan")  # experts that the flight seed does not change
+_DETERMINISTIC = ("sps", "grid", "plan", "reactive")  # policies that the flight seed does not change
 
 
 def config_options(name: str, kw: dict[str, Any]) -> dict[str, Any]:
@@ -87,6 +87,12 @@ def _planned(**kw: Any) -> Policy:
     return PlannedExpert(_build_config(PlannedConfig, kw))
 
 
+def _reactive(**kw: Any) -> Policy:
+    from policy.reactive import DepthReactive, ReactiveConfig
+
+    return DepthReactive(_build_config(ReactiveConfig, kw))
+
+
 def _vitfly(**kw: Any) -> Policy:
     seed = kw.pop("seed", 0)
     return VitflyExpert(_build_config(VitflyConfig, kw), seed=seed)
@@ -98,11 +104,13 @@ POLICIES: dict[str, Callable[..., Policy]] = {
     "vitfly": _vitfly,
     "plan": _planned,
     "straight": StraightLine,
+    "reactive": _reactive,  # not an expert: one depth frame and the state, as the student (policy.reactive)
 }
 
 
 def make_policy(name: str, **kw: Any) -> Policy:
-    """A fresh policy by registry name (``sps``, ``grid``, ``vitfly``, ``plan``, ``straight``)."""
+    """A fresh policy by registry name (``sps``, ``grid``, ``vitfly``, ``plan``, ``straight``,
+    ``reactive``: the depth-only planner of policy.reactive, which needs perception frames)."""
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
     view, memory_s = kw.get("view"), kw.get("view_memory_s")
