@@ -42,6 +42,7 @@ from policy.features import state_features
 from policy.frames import SensorFrames
 from policy.interface import Command, Observation
 from policy.runner import FlightConfig, fly
+from policy.takeover import heading_clearance
 
 __all__ = ["CollectConfig", "Job", "make_jobs", "collect", "nearest_obstacles"]
 
@@ -80,8 +81,9 @@ class CollectConfig:
             raise ValueError("need at least one scene, repeat and speed")
         if self.expert_directions not in ("xy", "paper"):
             raise ValueError(f"expert_directions must be 'xy' or 'paper', got {self.expert_directions!r}")
-        if self.dagger_guard_m is not None and self.dagger_model is None:
-            raise ValueError("dagger_guard_m needs a dagger_model (the student the expert guards)")
+        if self.dagger_guard_m is not None and (self.dagger_model is None or not math.isfinite(self.dagger_guard_m)):
+            raise ValueError(f"dagger_guard_m needs a dagger_model (the student the expert guards) and a finite "
+                             f"value, got {self.dagger_guard_m!r}")
         if self.expert_directions == "xy" and self.expert != "sps":
             raise ValueError(f"expert {self.expert!r} has no xy-only mode; use expert_directions='paper' "
                              "(--expert-directions paper) or the sps expert")
@@ -191,8 +193,6 @@ class _Recorder:
         if self.driver is not None:
             mine = self.driver.act(obs)
             if self.guard_m is not None:
-                from policy.takeover import heading_clearance
-
                 if heading_clearance(self.expert, obs, mine)[0] <= self.guard_m:
                     self.interventions += 1
                     return cmd
@@ -233,7 +233,9 @@ def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = 
     manifest = load_manifest(cfg.out_dir, cfg.image_size_px, cfg.k_obstacles, create=True)
     if manifest.image_size_px != cfg.image_size_px:
         raise ValueError(f"{cfg.out_dir} holds {manifest.image_size_px} px data; asked for {cfg.image_size_px} px")
-    cfg.make_expert()  # a bad option is an error now, not in a worker
+    expert = cfg.make_expert()  # a bad option is an error now, not in a worker
+    if cfg.dagger_guard_m is not None and not hasattr(getattr(expert, "inner", expert), "evaluate"):
+        raise ValueError(f"dagger_guard_m needs an expert that can check a heading (sps, grid), not {cfg.expert!r}")
     mine = cfg.labeller()
     for shard in manifest.shards:  # resuming skips shards by name: they must have the same labeller
         theirs = {k: shard.get(k, {} if k == "expert_options" else None) for k in mine}

@@ -59,6 +59,8 @@ class ReactiveConfig:
 
 
 class DepthReactive:
+    """The planner of the module docstring; ``camera`` must be the one that rendered the frames."""
+
     name = "reactive"
     needs_frames = True  # the runner must render perception frames for it (policy.sweep.run_flight)
 
@@ -68,10 +70,11 @@ class DepthReactive:
         rays = camera.rays_cam().reshape(3, camera.height_px, camera.width_px)
         self._rays = np.ascontiguousarray(rays[:, ::s, ::s].reshape(3, -1))
         self._psi = np.linspace(-cfg.half_angle_rad, cfg.half_angle_rad, cfg.n_headings)
-        self.v_set_m_s, self.prev_psi = 1.0, 0.0
+        self.prev_psi = 0.0  # the last heading (rad from +x), for the continuity cost
 
-    def reset(self, scene: Any, v_set_m_s: float) -> None:  # the scene's obstacles are never read
-        self.v_set_m_s, self.prev_psi = float(v_set_m_s), 0.0
+    def reset(self, scene: Any, v_set_m_s: float) -> None:
+        """A new flight: forget the last heading. The scene is never read (its obstacles least of all)."""
+        self.prev_psi = 0.0
 
     def free_distance(self, depth_m: np.ndarray, pos_ned_m: np.ndarray, q_frd_to_ned: np.ndarray) -> np.ndarray:
         """Free distance (m) along each heading (n_headings,) from one depth image (H, W)."""
@@ -100,17 +103,18 @@ class DepthReactive:
         return np.minimum(free, np.maximum(wall, 0.0))
 
     def act(self, obs: Observation) -> Command:
+        """The cheapest free heading of this frame (module docstring), flown at v_set."""
         t0 = time.perf_counter()
         if obs.frame is None:
             raise ValueError("the reactive planner needs perception frames (run the runner with a frame source)")
         c, st = self.cfg, obs.state
         free = self.free_distance(obs.frame.depth_m, np.asarray(st.pos_ned_m), np.asarray(st.q_frd_to_ned))
-        need = max(c.min_free_m, self.v_set_m_s * c.lookahead_s)
+        v = obs.v_set_m_s
+        need = max(c.min_free_m, v * c.lookahead_s)
         cost = (c.w_goal * (1.0 - np.cos(self._psi)) + c.w_continuity * np.abs(self._psi - self.prev_psi)
                 + c.w_free * (1.0 - np.minimum(free / need, 1.0)))
-        ok = free >= max(c.hard_time_s * self.v_set_m_s, c.hard_min_m)
+        ok = free >= max(c.hard_time_s * v, c.hard_min_m)
         i = int(np.argmin(np.where(ok, cost, np.inf))) if ok.any() else int(np.argmax(free))
         self.prev_psi = float(self._psi[i])
-        v = obs.v_set_m_s
         return Command((v * math.cos(self.prev_psi), v * math.sin(self.prev_psi), math.nan), hold_alt_m=obs.hold_alt_m,
                        plan_time_s=time.perf_counter() - t0)

@@ -173,7 +173,7 @@ def run_flight(spec: FlightSpec, record_dir: str | None = None, flight_cfg: Any 
     cfg = replace(cfg, speed_m_s=float(spec.speed_m_s))
     frames = None
     if spec.policy == "student":  # an exported ONNX model: policy_kw = (("model", path),), see _student
-        policy, frames = _student(dict(spec.policy_kw), scene)
+        policy, frames = _student(dict(spec.policy_kw), scene, spec.seed)
     else:
         policy = make_policy(spec.policy, seed=spec.seed, **dict(spec.policy_kw))
         if getattr(policy, "needs_frames", False):  # policy.reactive: the student's depth frames
@@ -199,7 +199,7 @@ def run_flight(spec: FlightSpec, record_dir: str | None = None, flight_cfg: Any 
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
 
 
-def _student(kw: dict[str, Any], scene: Any) -> tuple[Any, Any]:
+def _student(kw: dict[str, Any], scene: Any, seed: int = 0) -> tuple[Any, Any]:
     """(policy, frame source) of a student spec: ``model`` (ONNX path), and optionally
     ``takeover`` (an expert as :func:`parse_policy` reads it) with ``takeover_at_s`` (nav time of
     the switch; default never): the student flies with that expert in its shadow and hands over
@@ -217,7 +217,7 @@ def _student(kw: dict[str, Any], scene: Any) -> tuple[Any, Any]:
         from policy.takeover import Takeover
 
         name, ekw = parse_policy(str(kw.pop("takeover")))
-        policy = Takeover(policy, make_policy(name, **dict(ekw)), float(kw.pop("takeover_at_s", math.inf)))
+        policy = Takeover(policy, make_policy(name, seed=seed, **dict(ekw)), float(kw.pop("takeover_at_s", math.inf)))
     if kw:
         raise ValueError(f"unknown student option(s) {', '.join(sorted(kw))}; known: model, takeover, takeover_at_s")
     return policy, SensorFrames(scene, SensorHeadConfig(network_size_px=runtime.image_size_px))

@@ -43,9 +43,9 @@ def test_that_with_nothing_in_view_the_side_walls_bound_the_free_distance():
 
 
 def test_that_the_reactive_planner_dodges_a_sphere_on_the_line_from_the_depth_frames_alone():
-    scene = Scene(kind="static", static=StaticSpheres(np.array([[30.0, 0.0, -3.0]]), np.array([1.0])))
-    r = run_flight(FlightSpec("reactive", "static:0", 5.0))  # a seeded course, through policy.sweep
+    r = run_flight(FlightSpec("reactive", "static:0", 5.0))  # a seeded course, through policy.sweep (frames on)
     assert r["outcome"] in ("success", "collision", "out_of_bounds", "timeout") and r["n_decisions"] > 30
+    scene = Scene(kind="static", static=StaticSpheres(np.array([[30.0, 0.0, -3.0]]), np.array([1.0])))
     from perception.sensor_head import SensorHeadConfig
     from policy.frames import SensorFrames
 

@@ -38,12 +38,13 @@ def test_that_the_expert_taking_over_before_the_collision_avoids_it_and_labelled
     assert np.allclose(stu, [1.0, 0.0])  # straight ahead, unit length
     assert np.allclose(np.linalg.norm(exp, axis=1), 1.0, atol=1e-4)
     # far from the sphere the expert flies straight too; before the switch it already dodges
-    far = rec.x_m.to_numpy() < CX_M - RADIUS_M - 20.0  # its 2.5 s sphere reaches 12.5 m ahead
+    far = rec.x_m.to_numpy() < CX_M - RADIUS_M - 20.0  # student_xy's sphere reaches 8 m ahead
     assert far.sum() > 10 and np.all(np.abs(exp[far, 1]) < 1e-6)
     a = heading_agreement(stu, exp)
     assert a["dodges"] > 0 and a["too_little"] == a["dodges"] and a["follows"] == a["other_side"] == 0
     # the expert's own check of the student's heading: straight at the sphere from the switch
-    # (7.5 m before it, a 12.5 m path) touches it; the expert's choice does not; far away both clear
+    # (7.5 m before it; student_xy checks 8 m ahead at 5 m/s) touches it; the expert's choice
+    # does not; far away both clear
     cs, ce = np.array(s["shadow"]["student_clearance_m"]), np.array(s["shadow"]["expert_clearance_m"])
     assert cs[-1] <= 0.0 < ce[-1]
     assert np.all(cs[far] > 0.5) and np.all(ce[far] > 0.5)

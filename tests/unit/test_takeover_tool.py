@@ -24,12 +24,15 @@ def test_that_takeover_reflies_each_collision_from_the_switch_and_counts_what_it
     alone = [x for x in rows if "takeover_at_s" not in x["policy_kw"]]
     retry = [x for x in rows if "takeover_at_s" in x["policy_kw"]]
     crashes = [x for x in alone if x["outcome"] == "collision"]
+    assert crashes  # the shipped student collides on both seeds (at 7.1 and 12.6 s), so the retries are tested
     assert table["flights"]["static"] == len(alone) == 2
     assert table["collisions"]["static"] == len(crashes) and table["student_success"]["static"] == sum(
         x["outcome"] == "success" for x in alone)
     assert len(retry) == len({(x["scene"], x["policy_kw"]["takeover_at_s"]) for x in retry}) <= 2 * len(crashes)
-    for d in ("1", "2"):
-        assert 0 <= table["avoided"]["static"][d] <= len(crashes)
+    for d in ("1", "2"):  # avoided: the flights flown again that reached the goal
+        ok = sum(x["outcome"] == "success" for x in retry if x["policy_kw"]["takeover_at_s"] == round(max(
+            next(a for a in crashes if a["scene"] == x["scene"])["nav_time_s"] - float(d), 0.0), 6))
+        assert table["avoided"]["static"][d] == ok <= len(crashes)
     for x in retry:  # up to the switch the flight is the student's own: the same shadow log
         first = next(a for a in crashes if a["scene"] == x["scene"])
         assert first["nav_time_s"] - 2.0 - 1e-6 <= x["policy_kw"]["takeover_at_s"] <= first["nav_time_s"] - 1.0 + 1e-6 \
