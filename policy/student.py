@@ -21,11 +21,17 @@ __all__ = ["StudentPolicy"]
 
 class StudentPolicy:
     name = "student"
+    needs_frames = True  # the runner renders perception frames at network_size_px (policy.sweep.run_flight)
 
     def __init__(self, runtime: OnnxPolicyRuntime) -> None:
         self.runtime = runtime
         self.v_set_m_s = 1.0
         self.history = runtime.new_history()
+
+    @property
+    def network_size_px(self) -> int:
+        """The network input's side (px) the frames must be rendered at: the model's."""
+        return self.runtime.image_size_px
 
     def reset(self, scene, v_set_m_s: float) -> None:  # the student never sees the scene
         self.v_set_m_s = v_set_m_s

@@ -171,16 +171,17 @@ def run_flight(spec: FlightSpec, record_dir: str | None = None, flight_cfg: Any 
     from dataclasses import replace
 
     cfg = replace(cfg, speed_m_s=float(spec.speed_m_s))
-    frames = None
     if spec.policy == "student":  # an exported ONNX model: policy_kw = (("model", path),), see _student
-        policy, frames = _student(dict(spec.policy_kw), scene, spec.seed)
+        policy = _student(dict(spec.policy_kw), spec.seed)
     else:
         policy = make_policy(spec.policy, seed=spec.seed, **dict(spec.policy_kw))
-        if getattr(policy, "needs_frames", False):  # policy.reactive: the student's depth frames
-            from perception.sensor_head import SensorHeadConfig
-            from policy.frames import SensorFrames
+    frames = None
+    if getattr(policy, "needs_frames", False):  # a student, or policy.reactive: perception frames
+        from perception.sensor_head import SensorHeadConfig
+        from policy.frames import SensorFrames
 
-            frames = SensorFrames(scene, SensorHeadConfig())
+        size = getattr(policy, "network_size_px", None)  # the student's network input; else the default
+        frames = SensorFrames(scene, SensorHeadConfig() if size is None else SensorHeadConfig(network_size_px=size))
     t0 = time.perf_counter()
     res = fly(policy, scene, cfg, frame_source=frames)
     wall = time.perf_counter() - t0
@@ -199,19 +200,16 @@ def run_flight(spec: FlightSpec, record_dir: str | None = None, flight_cfg: Any 
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
 
 
-def _student(kw: dict[str, Any], scene: Any, seed: int = 0) -> tuple[Any, Any]:
-    """(policy, frame source) of a student spec: ``model`` (ONNX path), and optionally
+def _student(kw: dict[str, Any], seed: int = 0) -> Any:
+    """The policy of a student spec: ``model`` (ONNX path), and optionally
     ``takeover`` (an expert as :func:`parse_policy` reads it) with ``takeover_at_s`` (nav time of
     the switch; default never): the student flies with that expert in its shadow and hands over
     then (policy.takeover)."""
-    from perception.sensor_head import SensorHeadConfig
-    from policy.frames import SensorFrames
     from policy.runtime import OnnxPolicyRuntime
     from policy.student import StudentPolicy
 
     kw = dict(kw)
-    runtime = OnnxPolicyRuntime(kw.pop("model"))
-    policy: Any = StudentPolicy(runtime)
+    policy: Any = StudentPolicy(OnnxPolicyRuntime(kw.pop("model")))
     if "takeover" in kw:
         from policy.experts import make_policy
         from policy.takeover import Takeover
@@ -220,7 +218,7 @@ def _student(kw: dict[str, Any], scene: Any, seed: int = 0) -> tuple[Any, Any]:
         policy = Takeover(policy, make_policy(name, seed=seed, **dict(ekw)), float(kw.pop("takeover_at_s", math.inf)))
     if kw:
         raise ValueError(f"unknown student option(s) {', '.join(sorted(kw))}; known: model, takeover, takeover_at_s")
-    return policy, SensorFrames(scene, SensorHeadConfig(network_size_px=runtime.image_size_px))
+    return policy
 
 
 def _worker(args: tuple[dict[str, Any], str | None]) -> dict[str, Any]:

@@ -26,7 +26,7 @@ import numpy as np
 
 from policy.interface import Command, Observation, Policy
 
-__all__ = ["Takeover", "clearance_agreement", "heading_agreement", "heading_clearance"]
+__all__ = ["Takeover", "clearance_agreement", "heading_agreement", "heading_clearance", "shadow_arrays"]
 
 
 class Takeover:
@@ -44,6 +44,14 @@ class Takeover:
         self.t_switch_s, self.shadow = float(t_switch_s), shadow
         self._log: list[tuple[float, ...]] = []
         self.switched_at_s = math.nan
+
+    @property
+    def needs_frames(self) -> bool:  # the student's (policy.sweep.run_flight renders them)
+        return getattr(self.student, "needs_frames", False)
+
+    @property
+    def network_size_px(self) -> int | None:
+        return getattr(self.student, "network_size_px", None)
 
     def reset(self, scene: Any, v_set_m_s: float) -> None:
         self.student.reset(scene, v_set_m_s)
@@ -129,8 +137,7 @@ def clearance_agreement(student_clearance_m: Any, expert_clearance_m: Any) -> di
     ``student_blocked`` and ``expert_blocked`` (clearance <= 0: the path model touches an
     obstacle), ``student_blocked_expert_clear`` (the student's heading touches one where the
     expert's choice does not), and the median clearance of each."""
-    s = np.asarray([np.nan if x is None else x for x in np.ravel(student_clearance_m)], dtype=float)
-    e = np.asarray([np.nan if x is None else x for x in np.ravel(expert_clearance_m)], dtype=float)
+    s, e = _floats(student_clearance_m), _floats(expert_clearance_m)
     if s.shape != e.shape:
         raise ValueError(f"the two clearance lists must have the same length, got {s.shape} and {e.shape}")
     ok = np.isfinite(s) & np.isfinite(e)
@@ -139,3 +146,23 @@ def clearance_agreement(student_clearance_m: Any, expert_clearance_m: Any) -> di
             "student_blocked_expert_clear": int(np.sum((s <= 0) & (e > 0))),
             "student_median_m": float(np.median(s)) if len(s) else math.nan,
             "expert_median_m": float(np.median(e)) if len(e) else math.nan}
+
+
+def shadow_arrays(result: dict[str, Any]) -> dict[str, np.ndarray]:
+    """A flight result's shadow log (:meth:`Takeover.flight_summary`, as a sweep result holds it)
+    as arrays: ``t_s`` (N,), ``student_xy`` and ``expert_xy`` (N, 2), ``student_clearance_m`` and
+    ``expert_clearance_m`` (N,) with NaN where none was logged (None, or results written before
+    the clearances were). A result without a log gives N = 0."""
+    sh = result.get("shadow") or {}
+    t = np.asarray(sh.get("t_s", []), dtype=float)
+    out = {"t_s": t}
+    for k in ("student_xy", "expert_xy"):
+        out[k] = np.asarray(sh.get(k, []), dtype=float).reshape(len(t), 2)
+    for k in ("student_clearance_m", "expert_clearance_m"):
+        out[k] = _floats(sh[k]) if k in sh else np.full(len(t), np.nan)
+    return out
+
+
+def _floats(xs: Any) -> np.ndarray:
+    """A list of numbers and Nones (JSON) as a float array, None → NaN."""
+    return np.asarray([np.nan if x is None else x for x in np.ravel(np.asarray(xs, dtype=object))], dtype=float)
