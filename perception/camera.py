@@ -28,7 +28,7 @@ import numpy as np
 
 from sitl.frames import R_CAM_FROM_BODY, quat_to_rotmat
 
-__all__ = ["CameraConfig", "CameraPose", "camera_pose", "DEFAULT_CAMERA"]
+__all__ = ["CameraConfig", "CameraPose", "camera_pose", "depth_points_ned", "DEFAULT_CAMERA"]
 
 
 @dataclass(frozen=True)
@@ -112,3 +112,18 @@ def camera_pose(camera: CameraConfig, pos_ned_m: Sequence[float], q_frd_to_ned: 
     r_ned_frd = quat_to_rotmat(q_frd_to_ned)
     pos = np.asarray(pos_ned_m, dtype=np.float64).reshape(3) + r_ned_frd @ np.asarray(camera.mount_offset_frd_m)
     return CameraPose(pos, r_ned_frd @ R_CAM_FROM_BODY.T)
+
+
+def depth_points_ned(camera: CameraConfig, depth_m: np.ndarray, pos_ned_m: Sequence[float],
+                     q_frd_to_ned: Sequence[float], stride_px: int = 1, rays: np.ndarray | None = None) -> np.ndarray:
+    """NED points (3, K) of a z-depth image (H, W) rendered from this pose: every ``stride_px``-th
+    pixel on both axes, those at the clip distance (free space) left out. ``rays``: this
+    camera's ``rays_cam()`` at that stride, (3, H·W / stride²), to save recomputing them."""
+    if depth_m.shape != (camera.height_px, camera.width_px):
+        raise ValueError(f"depth image must be {camera.height_px}×{camera.width_px} (the camera's), got {depth_m.shape}")
+    if rays is None:
+        rays = camera.rays_cam().reshape(3, camera.height_px, camera.width_px)[:, ::stride_px, ::stride_px].reshape(3, -1)
+    d = np.asarray(depth_m, dtype=np.float64)[::stride_px, ::stride_px].reshape(-1)
+    hit = d < camera.depth_max_m - 1e-3
+    pose = camera_pose(camera, pos_ned_m, q_frd_to_ned)
+    return pose.r_ned_from_cam @ (rays[:, hit] * d[hit]) + pose.pos_ned_m[:, None]

@@ -10,9 +10,15 @@ them to the manifest, so an interrupted collection resumes by skipping committed
 
 DAgger (option, ``dagger_model``): the exported student flies (its commands are executed) while
 the expert labels every state it visits; the shards join the same dataset under their own names
-(``..._dagger``). One call is one DAgger round: collect, train on the aggregate, export, repeat.
+(``..._dagger-ID``). One call is one DAgger round: collect, train on the aggregate, export, repeat.
 With ``dagger_guard_m`` the expert also intervenes where the student's heading is blocked
-(CollectConfig; shards ``..._dagger_guard`` record ``guard_m`` and their ``interventions``).
+(CollectConfig; shards ``..._dagger-ID_guard`` record ``guard_m`` and their ``interventions``).
+
+The round's ID (``CollectConfig.dagger_round``, session 18) is the first 8 hex digits of the
+SHA-256 of the DAgger model's bytes and the guard margin, so a second round with a new model
+or margin into the same dataset adds its own shards, and rerunning a round resumes it. Before
+session 18 the names were ``..._dagger`` and ``..._dagger_guard`` for every round, so a new
+round into the same folder skipped every flight that an earlier one had flown.
 
 The labelling expert flies in the student's action space (decision, session 5): the student
 outputs a unit *xy* velocity and the altitude is held, so by default
@@ -25,6 +31,7 @@ the only choice for ``grid`` and ``vitfly``, which have no xy mode).
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import multiprocessing as mp
 import os
@@ -88,6 +95,17 @@ class CollectConfig:
             raise ValueError(f"expert {self.expert!r} has no xy-only mode; use expert_directions='paper' "
                              "(--expert-directions paper) or the sps expert")
 
+    def dagger_round(self) -> str:
+        """The DAgger round's ID in shard names ("" without a DAgger model): the first 8 hex
+        digits of SHA-256 over the model's bytes and the guard margin (module docstring)."""
+        if self.dagger_model is None:
+            return ""
+        try:
+            data = Path(self.dagger_model).read_bytes()
+        except OSError as e:
+            raise ValueError(f"DAgger model {self.dagger_model}: {e.strerror or e}") from None
+        return hashlib.sha256(data + repr(self.dagger_guard_m).encode()).hexdigest()[:8]
+
     def make_expert(self):
         from policy.experts import make_policy
 
@@ -118,11 +136,12 @@ class Job:
 
     dagger: bool = False
     guarded: bool = False  # a DAgger flight with the expert's interventions (CollectConfig.dagger_guard_m)
+    round_id: str = ""  # CollectConfig.dagger_round(); collect() fills it in for DAgger jobs without one
 
     @property
     def name(self) -> str:
-        return (f"{self.scene.replace(':', '-')}_v{self.speed_m_s:g}_r{self.repeat}" + ("_dagger" if self.dagger else "")
-                + ("_guard" if self.guarded else ""))
+        dagger = ("_dagger" + (f"-{self.round_id}" if self.round_id else "")) if self.dagger else ""
+        return f"{self.scene.replace(':', '-')}_v{self.speed_m_s:g}_r{self.repeat}" + dagger + ("_guard" if self.guarded else "")
 
 
 def make_jobs(cfg: CollectConfig) -> list[Job]:
@@ -130,13 +149,13 @@ def make_jobs(cfg: CollectConfig) -> list[Job]:
 
     k = len(cfg.kinds)
     seeds = seeds_for_split("train", -(-cfg.n_scenes // k), first=cfg.first_seed)  # one seed per kind cycle
-    jobs = []
+    jobs, rid = [], cfg.dagger_round()
     for i in range(cfg.n_scenes):
         kind, seed = cfg.kinds[i % k], seeds[i // k]
         for v in cfg.speeds_m_s:
             for r in range(cfg.repeats):
                 jobs.append(Job(f"{kind}:{seed}", v, r, dagger=cfg.dagger_model is not None,
-                                guarded=cfg.dagger_guard_m is not None))
+                                guarded=cfg.dagger_guard_m is not None, round_id=rid))
     return jobs
 
 
@@ -242,13 +261,21 @@ def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = 
         if theirs != mine:
             raise ValueError(f"{cfg.out_dir} was labelled by {theirs} (shard {shard['name']}), not by {mine}: "
                              "collect into a new --out")
-    todo = [j for j in (jobs if jobs is not None else make_jobs(cfg)) if j.name not in manifest.names()]
+    rid = cfg.dagger_round()
+    jobs = make_jobs(cfg) if jobs is None else [replace(j, round_id=j.round_id or rid) if j.dagger else j for j in jobs]
+    for j in jobs:
+        if j.dagger != (cfg.dagger_model is not None) or j.guarded != (cfg.dagger_guard_m is not None) or j.round_id != rid:
+            raise ValueError(f"job {j.name} does not belong to this collection (DAgger model {cfg.dagger_model}, "
+                             f"guard {cfg.dagger_guard_m}, round {rid or 'none'})")
+    todo = [j for j in jobs if j.name not in manifest.names()]
     bar = tqdm(total=len(todo), desc="collect", unit="flight", disable=not progress)
 
     def commit(res) -> None:
         job, tmp, n, files, outcome, extra = res
         info = {"scene": job.scene, "split": "train", "speed_m_s": job.speed_m_s, "repeat": job.repeat, **mine,
                 "driver": str(cfg.dagger_model) if job.dagger else cfg.expert, "outcome": outcome, **extra}
+        if job.dagger:
+            info["dagger_round"] = job.round_id
         manifest.commit(job.name, Path(tmp), n, files, info)
         bar.update(1)
 

@@ -16,17 +16,28 @@ Not in the paper: a non-learned baseline on the student's observation (models/RE
    with need = max(``min_free_m``, v_set · ``lookahead_s``).
 
 The command is v_set along the chosen heading, altitude held, as the student's.
+
+**Memory** (``memory_s`` > 0, session 18; off by default, so ``reactive`` is the one-frame
+planner). The flight-level points of every frame of the last ``memory_s`` seconds are kept in
+the local NED frame, thinned to one per ``memory_cell_m`` square, and step 2 runs on all of
+them from where the vehicle is now. The points are placed with the vehicle's position and
+attitude at the frame's instant, as a companion computer would with the autopilot's
+LOCAL_POSITION_NED and ATTITUDE_QUATERNION (here the SITL's true state: no odometry drift).
+It measures what ego-motion-compensated memory adds to one depth frame; the view-limited
+expert with ``view_memory_s`` (policy/experts/visible.py) asks the same with exact obstacles.
+A moving sphere leaves a trail of old points behind it for ``memory_s``.
 """
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from perception.camera import DEFAULT_CAMERA, CameraConfig, camera_pose
+from perception.camera import DEFAULT_CAMERA, CameraConfig, depth_points_ned
 from policy.features import COURSE_HALF_WIDTH_M
 from policy.interface import Command, Observation
 
@@ -48,6 +59,8 @@ class ReactiveConfig:
     w_continuity: float = 0.5
     w_free: float = 3.0
     stride_px: int = 2
+    memory_s: float = 0.0  # keep the points of the last memory_s seconds of frames (module docstring)
+    memory_cell_m: float = 0.1  # one remembered point per square of this side
 
     def __post_init__(self) -> None:
         if not (self.corridor_m > 0 and self.band_m > 0 and 0 < self.half_angle_rad < math.pi / 2):
@@ -56,6 +69,8 @@ class ReactiveConfig:
             raise ValueError("n_headings must be >= 2 and stride_px >= 1")
         if min(self.lookahead_s, self.min_free_m, self.hard_time_s, self.hard_min_m, self.wall_margin_m) < 0:
             raise ValueError("lookahead_s, min_free_m, hard_time_s, hard_min_m and wall_margin_m must be >= 0")
+        if not (self.memory_s >= 0 and self.memory_cell_m > 0):
+            raise ValueError(f"memory_s must be >= 0 and memory_cell_m > 0, got {self.memory_s}, {self.memory_cell_m}")
 
 
 class DepthReactive:
@@ -63,6 +78,7 @@ class DepthReactive:
 
     name = "reactive"
     needs_frames = True  # the runner must render perception frames for it (policy.sweep.run_flight)
+    frames_depth_only = True  # ... of which it reads the depth image only (policy.frames)
 
     def __init__(self, cfg: ReactiveConfig = ReactiveConfig(), camera: CameraConfig = DEFAULT_CAMERA) -> None:
         self.cfg, self.camera = cfg, camera
@@ -71,22 +87,40 @@ class DepthReactive:
         self._rays = np.ascontiguousarray(rays[:, ::s, ::s].reshape(3, -1))
         self._psi = np.linspace(-cfg.half_angle_rad, cfg.half_angle_rad, cfg.n_headings)
         self.prev_psi = 0.0  # the last heading (rad from +x), for the continuity cost
+        self._memory: deque[tuple[float, np.ndarray]] = deque()  # (t_s, NED xy (2, K)) per frame
 
     def reset(self, scene: Any, v_set_m_s: float) -> None:
-        """A new flight: forget the last heading. The scene is never read (its obstacles least of all)."""
+        """A new flight: forget the last heading and the remembered points. The scene is never read
+        (its obstacles least of all)."""
         self.prev_psi = 0.0
+        self._memory.clear()
+
+    def level_points(self, depth_m: np.ndarray, pos_ned_m: np.ndarray, q_frd_to_ned: np.ndarray) -> np.ndarray:
+        """NED xy (2, K) of the depth image's points within ``band_m`` of the vehicle's altitude."""
+        pts = depth_points_ned(self.camera, depth_m, pos_ned_m, q_frd_to_ned, self.cfg.stride_px, self._rays)
+        p = np.asarray(pos_ned_m, dtype=np.float64)
+        return pts[:2, np.abs(pts[2] - p[2]) < self.cfg.band_m]
 
     def free_distance(self, depth_m: np.ndarray, pos_ned_m: np.ndarray, q_frd_to_ned: np.ndarray) -> np.ndarray:
         """Free distance (m) along each heading (n_headings,) from one depth image (H, W)."""
+        return self.free_from_points(self.level_points(depth_m, pos_ned_m, q_frd_to_ned), pos_ned_m)
+
+    def remember(self, t_s: float, xy: np.ndarray) -> np.ndarray:
+        """Add one frame's level points (thinned to a ``memory_cell_m`` lattice), forget those older
+        than ``memory_s``, and return every remembered point (2, K)."""
+        cell = self.cfg.memory_cell_m
+        if xy.shape[1]:
+            xy = np.unique(np.round(xy / cell).astype(np.int64), axis=1) * cell
+        self._memory.append((t_s, xy))
+        while self._memory and self._memory[0][0] < t_s - self.cfg.memory_s - 1e-9:
+            self._memory.popleft()
+        return np.concatenate([m for _, m in self._memory], axis=1)
+
+    def free_from_points(self, xy: np.ndarray, pos_ned_m: np.ndarray) -> np.ndarray:
+        """Free distance (m) along each heading from NED xy points (2, K) at flight level."""
         c, cam = self.cfg, self.camera
-        if depth_m.shape != (cam.height_px, cam.width_px):
-            raise ValueError(f"depth image must be {cam.height_px}×{cam.width_px} (the camera's), got {depth_m.shape}")
-        d = np.asarray(depth_m, dtype=np.float64)[::c.stride_px, ::c.stride_px].reshape(-1)
-        hit = d < cam.depth_max_m - 1e-3
-        pose = camera_pose(cam, pos_ned_m, q_frd_to_ned)
         p = np.asarray(pos_ned_m, dtype=np.float64)
-        rel = pose.r_ned_from_cam @ (self._rays[:, hit] * d[hit]) + (pose.pos_ned_m - p)[:, None]
-        q = rel[:2, np.abs(rel[2]) < c.band_m]  # (2, K) horizontal offsets of the points at flight level
+        q = xy - p[:2, None]  # (2, K) horizontal offsets from the vehicle
         cs, sn = np.cos(self._psi)[:, None], np.sin(self._psi)[:, None]
         free = np.full(len(self._psi), cam.depth_max_m)
         if q.shape[1]:
@@ -108,7 +142,9 @@ class DepthReactive:
         if obs.frame is None:
             raise ValueError("the reactive planner needs perception frames (run the runner with a frame source)")
         c, st = self.cfg, obs.state
-        free = self.free_distance(obs.frame.depth_m, np.asarray(st.pos_ned_m), np.asarray(st.q_frd_to_ned))
+        pos = np.asarray(st.pos_ned_m)
+        xy = self.level_points(obs.frame.depth_m, pos, np.asarray(st.q_frd_to_ned))
+        free = self.free_from_points(self.remember(obs.t_s, xy) if c.memory_s > 0 else xy, pos)
         v = obs.v_set_m_s
         need = max(c.min_free_m, v * c.lookahead_s)
         cost = (c.w_goal * (1.0 - np.cos(self._psi)) + c.w_continuity * np.abs(self._psi - self.prev_psi)

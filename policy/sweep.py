@@ -176,12 +176,13 @@ def run_flight(spec: FlightSpec, record_dir: str | None = None, flight_cfg: Any 
     else:
         policy = make_policy(spec.policy, seed=spec.seed, **dict(spec.policy_kw))
     frames = None
-    if getattr(policy, "needs_frames", False):  # a student, or policy.reactive: perception frames
+    if getattr(policy, "needs_frames", False):  # a student, policy.reactive, view="depth": perception frames
         from perception.sensor_head import SensorHeadConfig
         from policy.frames import SensorFrames
 
         size = getattr(policy, "network_size_px", None)  # the student's network input; else the default
-        frames = SensorFrames(scene, SensorHeadConfig() if size is None else SensorHeadConfig(network_size_px=size))
+        frames = SensorFrames(scene, SensorHeadConfig() if size is None else SensorHeadConfig(network_size_px=size),
+                              depth_only=getattr(policy, "frames_depth_only", False))  # reactive, view="depth" 
     t0 = time.perf_counter()
     res = fly(policy, scene, cfg, frame_source=frames)
     wall = time.perf_counter() - t0

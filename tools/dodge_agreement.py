@@ -42,7 +42,7 @@ def label_statistics(manifest) -> int:
     info_of = {s["name"]: s for s in manifest.shards}
     for name, arrays in load_shards(manifest).items():
         info = info_of[name]
-        kind = "dagger" if name.endswith("_dagger") else (  # policy.collect.Job.name
+        kind = "dagger" if "_dagger" in name else (  # policy.collect.Job.name
             "expert, noise-free" if info.get("repeat", 0) == 0 else "expert, noisy")
         y, t = np.asarray(arrays["label"])[:, 1], np.asarray(arrays["meta"])[:, 0]
         groups.setdefault(kind, []).append((side_changes(y), float(t[-1] - t[0]) if len(t) > 1 else 0.0,

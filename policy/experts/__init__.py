@@ -115,10 +115,14 @@ def make_policy(name: str, **kw: Any) -> Policy:
         raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
     view, memory_s = kw.get("view"), kw.get("view_memory_s")
     if memory_s is not None and view is None:
-        raise ValueError("view_memory_s needs a view (view=camera)")
+        raise ValueError("view_memory_s needs a view (view=camera or view=depth)")
     policy = POLICIES[name](**config_options(name, kw))
     if view is None:
         return policy
-    from policy.experts.visible import ViewLimited
+    from policy.experts.visible import VIEWS, DepthView, ViewLimited
 
+    if view not in VIEWS:
+        raise ValueError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")
+    if view == "depth":
+        return DepthView(policy, memory_s=float(memory_s or 0.0))
     return ViewLimited(policy, view, memory_s=float(memory_s or 0.0))

@@ -251,6 +251,17 @@ class ObstacleModel:
         view._lat = c(self._lat[:, view._dyn_mask])
         return view
 
+    def with_points(self, centers_ned_m: np.ndarray, radius_m: float) -> ObstacleModel:
+        """A model whose only obstacles are spheres of ``radius_m`` at ``centers_ned_m`` (N, 3): no
+        trunks, no moving spheres, this model's scene kind and course bounds
+        (policy.experts.visible, ``view="depth"``)."""
+        view = self.subset(np.zeros(len(self.sr), bool), np.zeros(len(self.cr), bool), np.zeros(len(self.dr), bool))
+        c = np.asarray(centers_ned_m, dtype=np.float64).reshape(-1, 3)
+        c = np.ascontiguousarray(c[np.argsort(c[:, 0], kind="stable")])
+        view.sc, view.sx = c, np.ascontiguousarray(c[:, 0])
+        view.sr, view.sr_max = np.full(len(c), float(radius_m)), float(radius_m)
+        return view
+
     # ------------------------------------------------------------------ dynamic prediction
     def ensure_lattice(self, rows: int) -> np.ndarray:
         """The dynamic sphere centres (K >= rows, N, 3) at lattice steps 0 .. K−1 (``dyn_dt_s``

@@ -22,6 +22,17 @@ Decisions (not in the paper, which has no such expert):
   frame has none). ``view_memory_s`` = T keeps every obstacle seen in the last T seconds of
   simulated time (where it is now, for a moving one): the expert that a student with T seconds
   of memory could at best imitate.
+
+``view="depth"`` (session 18) goes one step further: the expert's obstacles are the points of
+the depth frame itself, not the scene's obstacles. Each decision back-projects the frame (every
+``stride_px``-th pixel; policy.frames renders it, as for the student), drops the ground (the
+arena's floor, altitude < 0.05 m, known like the walls), thins the points to one per
+``cell_m`` cube and checks the candidates against spheres of radius cell_m·√3/2 at the cubes'
+centres, which cover every point of a cube. ``view_memory_s`` = T keeps the cubes of the last T
+seconds of frames where they were seen, placed with the state at each frame (a companion
+computer would use its autopilot's local position; here the SITL's true state). So it sees what
+the student sees, and with memory what a student with a map of T seconds would. A moving sphere
+is a trail of old points; nothing is predicted.
 """
 from __future__ import annotations
 
@@ -30,14 +41,16 @@ from typing import Any
 
 import numpy as np
 
-from perception.camera import DEFAULT_CAMERA, CameraConfig
+from perception.camera import DEFAULT_CAMERA, CameraConfig, depth_points_ned
 from policy.experts.common import CandidateExpert, ObstacleModel
 from policy.interface import Command, Observation
 from sitl.frames import quat_to_rotmat
 
-__all__ = ["VIEWS", "ViewLimited", "visible_masks"]
+__all__ = ["VIEWS", "ViewLimited", "DepthView", "visible_masks"]
 
-VIEWS = ("camera",)
+VIEWS = ("camera", "depth")
+GROUND_ALT_M = 0.05  # depth points below this altitude are the floor
+_KEY_OFFSET = 1 << 20  # cube indices packed 21 bits per axis: ±10^5 m at 0.1 m cubes
 
 
 def _in_view(rel_frd: np.ndarray, radius_m: np.ndarray, camera: CameraConfig, horizontal_only: bool = False) -> np.ndarray:
@@ -71,8 +84,8 @@ class ViewLimited:
 
     def __init__(self, inner: CandidateExpert, view: str = "camera", camera: CameraConfig = DEFAULT_CAMERA,
                  memory_s: float = 0.0) -> None:
-        if view not in VIEWS:
-            raise ValueError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")
+        if view != "camera":
+            raise ValueError(f"unknown view {view!r} for ViewLimited; known: camera (depth: DepthView)")
         if not isinstance(inner, CandidateExpert):
             raise ValueError(f"view={view!r} needs a candidate expert (sps, grid), got {type(inner).__name__}")
         if not memory_s >= 0.0:
@@ -97,6 +110,67 @@ class ViewLimited:
                 seen[now] = obs.t_s
             masks = tuple(seen >= obs.t_s - self.memory_s for seen in self._seen_s)
         self.inner.model = self._full.subset(*masks)
+        return self.inner.act(obs)
+
+    @property
+    def last(self):
+        return self.inner.last
+
+
+class DepthView:
+    """Wraps a candidate expert (SPS, grid) so that its obstacles are the points of the depth
+    frame, with ``memory_s`` of memory (module docstring, ``view="depth"``)."""
+
+    needs_frames = True  # policy.sweep.run_flight renders perception frames for it
+    frames_depth_only = True  # ... of which it reads the depth image only (policy.frames)
+
+    def __init__(self, inner: CandidateExpert, camera: CameraConfig = DEFAULT_CAMERA, memory_s: float = 0.0,
+                 cell_m: float = 0.1, stride_px: int = 2) -> None:
+        if not isinstance(inner, CandidateExpert):
+            raise ValueError(f"view='depth' needs a candidate expert (sps, grid), got {type(inner).__name__}")
+        if not (memory_s >= 0.0 and cell_m > 0.0 and stride_px >= 1):
+            raise ValueError(f"view_memory_s must be >= 0, cell_m > 0 and stride_px >= 1, got {memory_s}, {cell_m}, {stride_px}")
+        self.inner, self.camera, self.memory_s, self.cell_m, self.stride_px = inner, camera, memory_s, cell_m, stride_px
+        self.name = f"{inner.name}_depth"
+        rays = camera.rays_cam().reshape(3, camera.height_px, camera.width_px)
+        self._rays = np.ascontiguousarray(rays[:, ::stride_px, ::stride_px].reshape(3, -1))
+        self._full: ObstacleModel | None = None
+        self._keys, self._seen_s = np.zeros(0, np.int64), np.zeros(0)  # remembered cubes (packed, sorted), last seen
+
+    def reset(self, scene: Any, v_set_m_s: float) -> None:
+        self.inner.reset(scene, v_set_m_s)
+        self._full = self.inner.model
+        self._keys, self._seen_s = np.zeros(0, np.int64), np.zeros(0)
+
+    def cubes(self, t_s: float, depth_m: np.ndarray, pos_ned_m, q_frd_to_ned) -> np.ndarray:
+        """Centres (K, 3) of the occupied cubes of this frame and of those remembered (module docstring)."""
+        pts = depth_points_ned(self.camera, depth_m, pos_ned_m, q_frd_to_ned, self.stride_px, self._rays)
+        pts = pts[:, -pts[2] >= GROUND_ALT_M]
+        idx = np.floor(pts / self.cell_m).astype(np.int64) + _KEY_OFFSET  # (3, K), each in [0, 2^21)
+        keys = np.sort((idx[0] << 42) | (idx[1] << 21) | idx[2])
+        keys = keys[np.r_[True, keys[1:] != keys[:-1]]] if len(keys) else keys
+        if self.memory_s > 0.0:  # merge into the sorted remembered cubes, each with when it was last seen
+            old, seen = self._keys, self._seen_s
+            pos = np.minimum(np.searchsorted(old, keys), max(len(old) - 1, 0))
+            found = old[pos] == keys if len(old) else np.zeros(len(keys), bool)
+            seen[pos[found]] = t_s
+            keep = seen >= t_s - self.memory_s - 1e-9
+            keys = np.concatenate([old[keep], keys[~found]])
+            order = np.argsort(keys, kind="stable")
+            self._keys, self._seen_s = keys[order], np.concatenate([seen[keep], np.full(int((~found).sum()), t_s)])[order]
+            keys = self._keys
+        mask = (1 << 21) - 1
+        idx = np.stack([keys >> 42, (keys >> 21) & mask, keys & mask], axis=1) - _KEY_OFFSET
+        return (idx + 0.5) * self.cell_m
+
+    def act(self, obs: Observation) -> Command:
+        if self._full is None:
+            raise RuntimeError("reset() the policy with a scene before act()")
+        if obs.frame is None:
+            raise ValueError("view='depth' needs perception frames (run the runner with a frame source)")
+        st = obs.state
+        centres = self.cubes(obs.t_s, obs.frame.depth_m, st.pos_ned_m, st.q_frd_to_ned)
+        self.inner.model = self._full.with_points(centres, self.cell_m * math.sqrt(3.0) / 2.0)
         return self.inner.act(obs)
 
     @property

@@ -1,7 +1,9 @@
 """Student issue acceptance: tiny collection -> short training -> ONNX export -> parity -> closed-loop flight."""
 from __future__ import annotations
 
+import hashlib
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -122,8 +124,10 @@ def test_that_a_dagger_round_lets_the_student_fly_while_the_expert_labels(pipeli
     root, *_, onnx_path = pipeline
     cfg = CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1, dagger_model=onnx_path)
     m = collect(cfg, jobs=[Job("static:1", 5.0, 0, dagger=True)], progress=False)
-    shard = next(s for s in m.shards if s["name"] == "static-1_v5_r0_dagger")
-    assert shard["driver"] == str(onnx_path)
+    rid = cfg.dagger_round()
+    assert rid == hashlib.sha256(onnx_path.read_bytes() + b"None").hexdigest()[:8]
+    shard = next(s for s in m.shards if s["name"] == f"static-1_v5_r0_dagger-{rid}")
+    assert shard["driver"] == str(onnx_path) and shard["dagger_round"] == rid
     arrays = load_shards(m, names=[shard["name"]])[shard["name"]]
     assert len(arrays["label"]) > 10
     assert np.allclose(np.linalg.norm(arrays["label"], axis=1), 1.0, atol=1e-5)
@@ -133,7 +137,7 @@ def test_that_a_guarded_dagger_round_lets_the_expert_fly_where_the_students_head
     root, *_, onnx_path = pipeline
     cfg = CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1, dagger_model=onnx_path, dagger_guard_m=0.0)
     m = collect(cfg, jobs=[Job("static:1", 5.0, 0, dagger=True, guarded=True)], progress=False)
-    shard = next(s for s in m.shards if s["name"] == "static-1_v5_r0_dagger_guard")
+    shard = next(s for s in m.shards if s["name"] == f"static-1_v5_r0_dagger-{cfg.dagger_round()}_guard")
     assert shard["driver"] == str(onnx_path) and shard["guard_m"] == 0.0
     # a barely trained student keeps flying into the static scene's spheres (flying straight ends
     # about 10 m in), so the expert must have flown some of the decisions, never all of them
@@ -142,6 +146,25 @@ def test_that_a_guarded_dagger_round_lets_the_expert_fly_where_the_students_head
     assert np.allclose(np.linalg.norm(arrays["label"], axis=1), 1.0, atol=1e-5)
     with pytest.raises(ValueError, match="dagger_guard_m needs a dagger_model"):
         CollectConfig(out_dir=root / "x", dagger_guard_m=0.0)
+
+
+def test_that_a_dagger_round_with_another_margin_adds_its_own_shards_and_a_rerun_resumes(pipeline):
+    root, *_, onnx_path = pipeline
+    out = root / "rounds"
+    job = Job("static:1", 5.0, 0, dagger=True, guarded=True)
+    first = CollectConfig(out_dir=out, image_size_px=SIZE, workers=1, dagger_model=onnx_path, dagger_guard_m=0.0)
+    names = collect(first, jobs=[job], progress=False).names()
+    assert len(names) == 1
+    again = collect(first, jobs=[job], progress=False)  # the same round: resumed, nothing flown
+    assert again.names() == names
+    second = replace(first, dagger_guard_m=0.5)  # a new round: before session 18 its flight was skipped
+    m = collect(second, jobs=[job], progress=False)
+    assert len(m.names()) == 2 and first.dagger_round() != second.dagger_round()
+    assert {s["guard_m"] for s in m.shards} == {0.0, 0.5}
+    with pytest.raises(ValueError, match="does not belong to this collection"):
+        collect(replace(first, dagger_model=None, dagger_guard_m=None), jobs=[job], progress=False)
+    with pytest.raises(ValueError, match="DAgger model .*missing.onnx"):
+        replace(first, dagger_model=root / "missing.onnx").dagger_round()
 
 
 def test_that_an_expert_without_an_xy_mode_is_refused_for_xy_labels(tmp_path):

@@ -42,6 +42,26 @@ def test_that_with_nothing_in_view_the_side_walls_bound_the_free_distance():
     assert free[-1] == pytest.approx((COURSE_HALF_WIDTH_M - m - y) / math.sin(pol.cfg.half_angle_rad))
 
 
+def test_that_remembered_points_stay_where_they_were_seen_as_the_vehicle_flies_on_and_are_forgotten_after_memory_s():
+    pol, cam = DepthReactive(ReactiveConfig(memory_s=1.0)), DEFAULT_CAMERA
+    wall = np.full((cam.height_px, cam.width_px), 6.0, np.float32)  # a wall 6 m ahead, seen at t = 0
+    empty = np.full((cam.height_px, cam.width_px), cam.depth_max_m, np.float32)  # nothing in view
+    r, psi = pol.cfg.corridor_m, np.linspace(-pol.cfg.half_angle_rad, pol.cfg.half_angle_rad, pol.cfg.n_headings)
+    wall_x = cam.mount_offset_frd_m[0] + 6.0
+    p0, p2 = np.array([0.0, 0.0, -3.0]), np.array([2.0, 0.0, -3.0])
+    pol.remember(0.0, pol.level_points(wall, p0, LEVEL))
+    xy = pol.remember(0.5, pol.level_points(empty, p2, LEVEL))  # 2 m on, the wall out of the (empty) frame
+    # the wall stays at x = wall_x in NED: from 2 m on, each corridor touches it 2 m sooner along x;
+    # tolerance: the 0.1 m thinning lattice moves a point by up to 0.05·√2 m
+    assert pol.free_from_points(xy, p2) == pytest.approx((wall_x - 2.0 - r) / np.cos(psi), abs=0.08)
+    one_frame = pol.free_distance(empty, p2, LEVEL)  # without memory: only the side walls
+    assert np.all(one_frame > pol.free_from_points(xy, p2) + 1.0)
+    xy = pol.remember(1.2, pol.level_points(empty, p2, LEVEL))  # 1.2 s after the wall frame: forgotten
+    assert pol.free_from_points(xy, p2) == pytest.approx(one_frame)
+    with pytest.raises(ValueError, match="memory_s must be >= 0"):
+        ReactiveConfig(memory_s=-1.0)
+
+
 def test_that_the_reactive_planner_dodges_a_sphere_on_the_line_from_the_depth_frames_alone():
     r = run_flight(FlightSpec("reactive", "static:0", 5.0))  # a seeded course, through policy.sweep (frames on)
     assert r["outcome"] in ("success", "collision", "out_of_bounds", "timeout") and r["n_decisions"] > 30
