@@ -28,7 +28,7 @@ import numpy as np
 
 from sitl.frames import R_CAM_FROM_BODY, quat_to_rotmat
 
-__all__ = ["CameraConfig", "CameraPose", "camera_pose", "depth_points_ned", "DEFAULT_CAMERA"]
+__all__ = ["CameraConfig", "CameraPose", "camera_pose", "depth_points_ned", "cube_keys", "cube_centres", "DEFAULT_CAMERA"]
 
 
 @dataclass(frozen=True)
@@ -127,3 +127,25 @@ def depth_points_ned(camera: CameraConfig, depth_m: np.ndarray, pos_ned_m: Seque
     hit = d < camera.depth_max_m - 1e-3
     pose = camera_pose(camera, pos_ned_m, q_frd_to_ned)
     return pose.r_ned_from_cam @ (rays[:, hit] * d[hit]) + pose.pos_ned_m[:, None]
+
+
+_KEY_BITS = 21  # per axis: cube indices within ±2^20 (±10^5 m at 0.1 m cubes)
+_KEY_OFFSET = 1 << (_KEY_BITS - 1)
+_KEY_MASK = (1 << _KEY_BITS) - 1
+
+
+def cube_keys(points: np.ndarray, cell_m: float) -> np.ndarray:
+    """Sorted unique int64 keys of the ``cell_m`` cubes holding points (D, K), D = 2 or 3 (a point
+    cloud thinned to one point per cube; :func:`cube_centres` inverts it)."""
+    idx = np.floor(np.asarray(points, dtype=np.float64) / cell_m).astype(np.int64) + _KEY_OFFSET
+    keys = np.zeros(idx.shape[1], np.int64)
+    for row in idx:
+        keys = (keys << _KEY_BITS) | row
+    keys = np.sort(keys)
+    return keys[np.r_[True, keys[1:] != keys[:-1]]] if len(keys) else keys
+
+
+def cube_centres(keys: np.ndarray, cell_m: float, dims: int) -> np.ndarray:
+    """The centres (dims, K) of the cubes of :func:`cube_keys`."""
+    rows = [(keys >> (_KEY_BITS * (dims - 1 - i))) & _KEY_MASK for i in range(dims)]
+    return (np.stack(rows) - _KEY_OFFSET + 0.5) * cell_m

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from perception.camera import DEFAULT_CAMERA, CameraConfig, depth_points_ned
+from perception.camera import DEFAULT_CAMERA, CameraConfig, cube_centres, cube_keys, depth_points_ned
 from policy.features import COURSE_HALF_WIDTH_M
 from policy.interface import Command, Observation
 
@@ -109,8 +109,7 @@ class DepthReactive:
         """Add one frame's level points (thinned to a ``memory_cell_m`` lattice), forget those older
         than ``memory_s``, and return every remembered point (2, K)."""
         cell = self.cfg.memory_cell_m
-        if xy.shape[1]:
-            xy = np.unique(np.round(xy / cell).astype(np.int64), axis=1) * cell
+        xy = cube_centres(cube_keys(xy, cell), cell, 2)
         self._memory.append((t_s, xy))
         while self._memory and self._memory[0][0] < t_s - self.cfg.memory_s - 1e-9:
             self._memory.popleft()

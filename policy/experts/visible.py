@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from perception.camera import DEFAULT_CAMERA, CameraConfig, depth_points_ned
+from perception.camera import DEFAULT_CAMERA, CameraConfig, cube_centres, cube_keys, depth_points_ned
 from policy.experts.common import CandidateExpert, ObstacleModel
 from policy.interface import Command, Observation
 from sitl.frames import quat_to_rotmat
@@ -50,7 +50,6 @@ __all__ = ["VIEWS", "ViewLimited", "DepthView", "visible_masks"]
 
 VIEWS = ("camera", "depth")
 GROUND_ALT_M = 0.05  # depth points below this altitude are the floor
-_KEY_OFFSET = 1 << 20  # cube indices packed 21 bits per axis: ±10^5 m at 0.1 m cubes
 
 
 def _in_view(rel_frd: np.ndarray, radius_m: np.ndarray, camera: CameraConfig, horizontal_only: bool = False) -> np.ndarray:
@@ -146,9 +145,7 @@ class DepthView:
         """Centres (K, 3) of the occupied cubes of this frame and of those remembered (module docstring)."""
         pts = depth_points_ned(self.camera, depth_m, pos_ned_m, q_frd_to_ned, self.stride_px, self._rays)
         pts = pts[:, -pts[2] >= GROUND_ALT_M]
-        idx = np.floor(pts / self.cell_m).astype(np.int64) + _KEY_OFFSET  # (3, K), each in [0, 2^21)
-        keys = np.sort((idx[0] << 42) | (idx[1] << 21) | idx[2])
-        keys = keys[np.r_[True, keys[1:] != keys[:-1]]] if len(keys) else keys
+        keys = cube_keys(pts, self.cell_m)
         if self.memory_s > 0.0:  # merge into the sorted remembered cubes, each with when it was last seen
             old, seen = self._keys, self._seen_s
             pos = np.minimum(np.searchsorted(old, keys), max(len(old) - 1, 0))
@@ -159,9 +156,7 @@ class DepthView:
             order = np.argsort(keys, kind="stable")
             self._keys, self._seen_s = keys[order], np.concatenate([seen[keep], np.full(int((~found).sum()), t_s)])[order]
             keys = self._keys
-        mask = (1 << 21) - 1
-        idx = np.stack([keys >> 42, (keys >> 21) & mask, keys & mask], axis=1) - _KEY_OFFSET
-        return (idx + 0.5) * self.cell_m
+        return cube_centres(keys, self.cell_m, 3).T
 
     def act(self, obs: Observation) -> Command:
         if self._full is None:
