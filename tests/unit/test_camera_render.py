@@ -201,10 +201,10 @@ def test_that_depth_points_back_project_onto_the_sphere_and_cube_keys_thin_them_
     scene = Scene(kind="static", static=StaticSpheres(c[None], np.array([r])))
     pos, q = np.array([0.0, 0.0, -3.0]), np.array([1.0, 0.0, 0.0, 0.0])
     depth = Renderer(DEFAULT_CAMERA).render(scene, pos, q, 0.0).depth_m
-    pts = depth_points_ned(DEFAULT_CAMERA, depth, pos, q, stride_px=2)
+    pts = depth_points_ned(DEFAULT_CAMERA, depth, pos, q, stride_px=4)
     on_sphere = np.abs(np.linalg.norm(pts.T - c, axis=1) - r) < 1e-4
     assert on_sphere.sum() > 100 and np.all(on_sphere | (np.abs(pts[2]) < 1e-4))  # the sphere, or the floor
-    cell = 0.1
+    cell = 0.3  # cubes larger than the points' spacing at stride 4, so that they thin the cloud
     keys = cube_keys(pts, cell)
     centres = cube_centres(keys, cell, 3)
     assert len(keys) < pts.shape[1] and np.all(np.diff(keys) > 0)  # thinned, sorted, unique
@@ -212,6 +212,6 @@ def test_that_depth_points_back_project_onto_the_sphere_and_cube_keys_thin_them_
     d = np.abs(pts.T[:, None, :] - centres.T[None, :, :]).max(axis=2)
     assert np.all(d.min(axis=1) <= cell / 2 + 1e-9) and np.all(d.min(axis=0) <= cell / 2 + 1e-9)
     flat = np.array([[-3.05, -3.01, 2.0], [0.04, 0.06, 0.0]])  # 2-D: the first two share a cube
-    assert cube_centres(cube_keys(flat, cell), cell, 2) == pytest.approx(np.array([[-3.05, 2.05], [0.05, 0.05]]))
+    assert cube_centres(cube_keys(flat, 0.1), 0.1, 2) == pytest.approx(np.array([[-3.05, 2.05], [0.05, 0.05]]))
     with pytest.raises(ValueError, match="depth image must be 240×320"):
         depth_points_ned(DEFAULT_CAMERA, np.zeros((10, 10)), pos, q)
