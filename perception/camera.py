@@ -28,7 +28,7 @@ import numpy as np
 
 from sitl.frames import R_CAM_FROM_BODY, quat_to_rotmat
 
-__all__ = ["CameraConfig", "CameraPose", "camera_pose", "depth_points_ned", "cube_keys", "cube_centres", "DEFAULT_CAMERA"]
+__all__ = ["CameraConfig", "CameraPose", "camera_pose", "depth_points_ned", "DEFAULT_CAMERA"]
 
 
 @dataclass(frozen=True)
@@ -82,10 +82,11 @@ class CameraConfig:
         return CameraConfig(width_px, height_px, self.vfov_deg, self.mount_offset_frd_m,
                             self.depth_min_m, self.depth_max_m)
 
-    def rays_cam(self) -> np.ndarray:
-        """Pixel-centre rays in the optical frame, (3, H·W) row-major, camera-z component 1."""
-        u = (np.arange(self.width_px) + 0.5 - self.cx_px) / self.fx_px
-        v = (np.arange(self.height_px) + 0.5 - self.cy_px) / self.fy_px
+    def rays_cam(self, stride_px: int = 1) -> np.ndarray:
+        """Pixel-centre rays in the optical frame, (3, H·W) row-major, camera-z component 1; with
+        ``stride_px`` those of every stride_px-th pixel on both axes (as ``image[::s, ::s]``)."""
+        u = (np.arange(0, self.width_px, stride_px) + 0.5 - self.cx_px) / self.fx_px
+        v = (np.arange(0, self.height_px, stride_px) + 0.5 - self.cy_px) / self.fy_px
         x, y = np.meshgrid(u, v)
         return np.stack([x.ravel(), y.ravel(), np.ones(x.size)])
 
@@ -118,34 +119,13 @@ def depth_points_ned(camera: CameraConfig, depth_m: np.ndarray, pos_ned_m: Seque
                      q_frd_to_ned: Sequence[float], stride_px: int = 1, rays: np.ndarray | None = None) -> np.ndarray:
     """NED points (3, K) of a z-depth image (H, W) rendered from this pose: every ``stride_px``-th
     pixel on both axes, those at the clip distance (free space) left out. ``rays``: this
-    camera's ``rays_cam()`` at that stride, (3, H·W / stride²), to save recomputing them."""
+    camera's ``rays_cam(stride_px)``, to save recomputing them at every frame."""
     if depth_m.shape != (camera.height_px, camera.width_px):
         raise ValueError(f"depth image must be {camera.height_px}×{camera.width_px} (the camera's), got {depth_m.shape}")
     if rays is None:
-        rays = camera.rays_cam().reshape(3, camera.height_px, camera.width_px)[:, ::stride_px, ::stride_px].reshape(3, -1)
+        rays = camera.rays_cam(stride_px)
     d = np.asarray(depth_m, dtype=np.float64)[::stride_px, ::stride_px].reshape(-1)
     hit = d < camera.depth_max_m - 1e-3
     pose = camera_pose(camera, pos_ned_m, q_frd_to_ned)
     return pose.r_ned_from_cam @ (rays[:, hit] * d[hit]) + pose.pos_ned_m[:, None]
 
-
-_KEY_BITS = 21  # per axis: cube indices within ±2^20 (±10^5 m at 0.1 m cubes)
-_KEY_OFFSET = 1 << (_KEY_BITS - 1)
-_KEY_MASK = (1 << _KEY_BITS) - 1
-
-
-def cube_keys(points: np.ndarray, cell_m: float) -> np.ndarray:
-    """Sorted unique int64 keys of the ``cell_m`` cubes holding points (D, K), D = 2 or 3 (a point
-    cloud thinned to one point per cube; :func:`cube_centres` inverts it)."""
-    idx = np.floor(np.asarray(points, dtype=np.float64) / cell_m).astype(np.int64) + _KEY_OFFSET
-    keys = np.zeros(idx.shape[1], np.int64)
-    for row in idx:
-        keys = (keys << _KEY_BITS) | row
-    keys = np.sort(keys)
-    return keys[np.r_[True, keys[1:] != keys[:-1]]] if len(keys) else keys
-
-
-def cube_centres(keys: np.ndarray, cell_m: float, dims: int) -> np.ndarray:
-    """The centres (dims, K) of the cubes of :func:`cube_keys`."""
-    rows = [(keys >> (_KEY_BITS * (dims - 1 - i))) & _KEY_MASK for i in range(dims)]
-    return (np.stack(rows) - _KEY_OFFSET + 0.5) * cell_m

@@ -31,13 +31,13 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from perception.camera import DEFAULT_CAMERA, CameraConfig, cube_centres, cube_keys, depth_points_ned
+from perception.camera import DEFAULT_CAMERA, CameraConfig, depth_points_ned
+from perception.cubes import CubeMemory, cube_centres, cube_keys
 from policy.features import COURSE_HALF_WIDTH_M
 from policy.interface import Command, Observation
 
@@ -82,12 +82,10 @@ class DepthReactive:
 
     def __init__(self, cfg: ReactiveConfig = ReactiveConfig(), camera: CameraConfig = DEFAULT_CAMERA) -> None:
         self.cfg, self.camera = cfg, camera
-        s = cfg.stride_px
-        rays = camera.rays_cam().reshape(3, camera.height_px, camera.width_px)
-        self._rays = np.ascontiguousarray(rays[:, ::s, ::s].reshape(3, -1))
+        self._rays = camera.rays_cam(cfg.stride_px)
         self._psi = np.linspace(-cfg.half_angle_rad, cfg.half_angle_rad, cfg.n_headings)
         self.prev_psi = 0.0  # the last heading (rad from +x), for the continuity cost
-        self._memory: deque[tuple[float, np.ndarray]] = deque()  # (t_s, NED xy (2, K)) per frame
+        self._memory = CubeMemory(cfg.memory_s)  # the flight-level squares seen in the last memory_s
 
     def reset(self, scene: Any, v_set_m_s: float) -> None:
         """A new flight: forget the last heading and the remembered points. The scene is never read
@@ -106,14 +104,10 @@ class DepthReactive:
         return self.free_from_points(self.level_points(depth_m, pos_ned_m, q_frd_to_ned), pos_ned_m)
 
     def remember(self, t_s: float, xy: np.ndarray) -> np.ndarray:
-        """Add one frame's level points (thinned to a ``memory_cell_m`` lattice), forget those older
-        than ``memory_s``, and return every remembered point (2, K)."""
+        """Add one frame's level points (thinned to ``memory_cell_m`` squares), forget the squares
+        not seen for ``memory_s``, and return the centres of every remembered square (2, K)."""
         cell = self.cfg.memory_cell_m
-        xy = cube_centres(cube_keys(xy, cell), cell, 2)
-        self._memory.append((t_s, xy))
-        while self._memory and self._memory[0][0] < t_s - self.cfg.memory_s - 1e-9:
-            self._memory.popleft()
-        return np.concatenate([m for _, m in self._memory], axis=1)
+        return cube_centres(self._memory.add(t_s, cube_keys(xy, cell)), cell, 2)
 
     def free_from_points(self, xy: np.ndarray, pos_ned_m: np.ndarray) -> np.ndarray:
         """Free distance (m) along each heading from NED xy points (2, K) at flight level."""

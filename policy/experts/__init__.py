@@ -125,4 +125,4 @@ def make_policy(name: str, **kw: Any) -> Policy:
         raise ValueError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")
     if view == "depth":
         return DepthView(policy, memory_s=float(memory_s or 0.0))
-    return ViewLimited(policy, view, memory_s=float(memory_s or 0.0))
+    return ViewLimited(policy, memory_s=float(memory_s or 0.0))

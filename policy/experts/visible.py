@@ -41,7 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from perception.camera import DEFAULT_CAMERA, CameraConfig, cube_centres, cube_keys, depth_points_ned
+from perception.camera import DEFAULT_CAMERA, CameraConfig, depth_points_ned
+from perception.cubes import CubeMemory, cube_centres, cube_keys
 from policy.experts.common import CandidateExpert, ObstacleModel
 from policy.interface import Command, Observation
 from sitl.frames import quat_to_rotmat
@@ -78,96 +79,96 @@ def visible_masks(model: ObstacleModel, pos_ned_m, q_frd_to_ned, t_s: float,
     return static, trunks, moving
 
 
-class ViewLimited:
-    """Wraps a candidate expert (SPS, grid) so that each decision knows only what the camera sees."""
+class _View:
+    """A candidate expert (SPS, grid) whose obstacle model is rebuilt at every decision
+    (:meth:`_model`) from its scene's full model; the subclasses say from what."""
 
-    def __init__(self, inner: CandidateExpert, view: str = "camera", camera: CameraConfig = DEFAULT_CAMERA,
-                 memory_s: float = 0.0) -> None:
-        if view != "camera":
-            raise ValueError(f"unknown view {view!r} for ViewLimited; known: camera (depth: DepthView)")
+    view = ""
+    needs_frames = False
+
+    def __init__(self, inner: CandidateExpert, memory_s: float) -> None:
         if not isinstance(inner, CandidateExpert):
-            raise ValueError(f"view={view!r} needs a candidate expert (sps, grid), got {type(inner).__name__}")
+            raise ValueError(f"view={self.view!r} needs a candidate expert (sps, grid), got {type(inner).__name__}")
         if not memory_s >= 0.0:
             raise ValueError(f"view_memory_s must be >= 0, got {memory_s}")
-        self.inner, self.camera, self.memory_s = inner, camera, memory_s
-        self.name = f"{inner.name}_view"
+        self.inner, self.memory_s = inner, memory_s
         self._full: ObstacleModel | None = None
-        self._seen_s: tuple[np.ndarray, ...] = ()  # per obstacle group: the last time seen (-inf: never)
 
     def reset(self, scene: Any, v_set_m_s: float) -> None:
         self.inner.reset(scene, v_set_m_s)
-        self._full = m = self.inner.model
-        self._seen_s = tuple(np.full(n, -np.inf) for n in (len(m.sr), len(m.cr), len(m.dr)))
+        self._full = self.inner.model
+
+    def _model(self, obs: Observation) -> ObstacleModel:
+        raise NotImplementedError
 
     def act(self, obs: Observation) -> Command:
         if self._full is None:
             raise RuntimeError("reset() the policy with a scene before act()")
+        self.inner.model = self._model(obs)
+        return self.inner.act(obs)
+
+    @property
+    def last(self):
+        return self.inner.last
+
+
+class ViewLimited(_View):
+    """Wraps a candidate expert (SPS, grid) so that each decision knows only what the camera sees."""
+
+    view = "camera"
+
+    def __init__(self, inner: CandidateExpert, camera: CameraConfig = DEFAULT_CAMERA, memory_s: float = 0.0) -> None:
+        super().__init__(inner, memory_s)
+        self.camera = camera
+        self.name = f"{inner.name}_view"
+        self._seen_s: tuple[np.ndarray, ...] = ()  # per obstacle group: the last time seen (-inf: never)
+
+    def reset(self, scene: Any, v_set_m_s: float) -> None:
+        super().reset(scene, v_set_m_s)
+        m = self._full
+        self._seen_s = tuple(np.full(n, -np.inf) for n in (len(m.sr), len(m.cr), len(m.dr)))
+
+    def _model(self, obs: Observation) -> ObstacleModel:
         st = obs.state
         masks = visible_masks(self._full, st.pos_ned_m, st.q_frd_to_ned, obs.t_s, self.camera)
         if self.memory_s > 0.0:
             for seen, now in zip(self._seen_s, masks):
                 seen[now] = obs.t_s
             masks = tuple(seen >= obs.t_s - self.memory_s for seen in self._seen_s)
-        self.inner.model = self._full.subset(*masks)
-        return self.inner.act(obs)
-
-    @property
-    def last(self):
-        return self.inner.last
+        return self._full.subset(*masks)
 
 
-class DepthView:
+class DepthView(_View):
     """Wraps a candidate expert (SPS, grid) so that its obstacles are the points of the depth
     frame, with ``memory_s`` of memory (module docstring, ``view="depth"``)."""
 
+    view = "depth"
     needs_frames = True  # policy.sweep.run_flight renders perception frames for it
     frames_depth_only = True  # ... of which it reads the depth image only (policy.frames)
 
     def __init__(self, inner: CandidateExpert, camera: CameraConfig = DEFAULT_CAMERA, memory_s: float = 0.0,
                  cell_m: float = 0.1, stride_px: int = 2) -> None:
-        if not isinstance(inner, CandidateExpert):
-            raise ValueError(f"view='depth' needs a candidate expert (sps, grid), got {type(inner).__name__}")
-        if not (memory_s >= 0.0 and cell_m > 0.0 and stride_px >= 1):
-            raise ValueError(f"view_memory_s must be >= 0, cell_m > 0 and stride_px >= 1, got {memory_s}, {cell_m}, {stride_px}")
-        self.inner, self.camera, self.memory_s, self.cell_m, self.stride_px = inner, camera, memory_s, cell_m, stride_px
+        super().__init__(inner, memory_s)
+        if not (cell_m > 0.0 and stride_px >= 1):
+            raise ValueError(f"cell_m must be > 0 and stride_px >= 1, got {cell_m}, {stride_px}")
+        self.camera, self.cell_m, self.stride_px = camera, cell_m, stride_px
         self.name = f"{inner.name}_depth"
-        rays = camera.rays_cam().reshape(3, camera.height_px, camera.width_px)
-        self._rays = np.ascontiguousarray(rays[:, ::stride_px, ::stride_px].reshape(3, -1))
-        self._full: ObstacleModel | None = None
-        self._keys, self._seen_s = np.zeros(0, np.int64), np.zeros(0)  # remembered cubes (packed, sorted), last seen
+        self._rays = camera.rays_cam(stride_px)
+        self._memory = CubeMemory(memory_s)
 
     def reset(self, scene: Any, v_set_m_s: float) -> None:
-        self.inner.reset(scene, v_set_m_s)
-        self._full = self.inner.model
-        self._keys, self._seen_s = np.zeros(0, np.int64), np.zeros(0)
+        super().reset(scene, v_set_m_s)
+        self._memory.clear()
 
     def cubes(self, t_s: float, depth_m: np.ndarray, pos_ned_m, q_frd_to_ned) -> np.ndarray:
         """Centres (K, 3) of the occupied cubes of this frame and of those remembered (module docstring)."""
         pts = depth_points_ned(self.camera, depth_m, pos_ned_m, q_frd_to_ned, self.stride_px, self._rays)
-        pts = pts[:, -pts[2] >= GROUND_ALT_M]
-        keys = cube_keys(pts, self.cell_m)
-        if self.memory_s > 0.0:  # merge into the sorted remembered cubes, each with when it was last seen
-            old, seen = self._keys, self._seen_s
-            pos = np.minimum(np.searchsorted(old, keys), max(len(old) - 1, 0))
-            found = old[pos] == keys if len(old) else np.zeros(len(keys), bool)
-            seen[pos[found]] = t_s
-            keep = seen >= t_s - self.memory_s - 1e-9
-            keys = np.concatenate([old[keep], keys[~found]])
-            order = np.argsort(keys, kind="stable")
-            self._keys, self._seen_s = keys[order], np.concatenate([seen[keep], np.full(int((~found).sum()), t_s)])[order]
-            keys = self._keys
+        keys = self._memory.add(t_s, cube_keys(pts[:, -pts[2] >= GROUND_ALT_M], self.cell_m))
         return cube_centres(keys, self.cell_m, 3).T
 
-    def act(self, obs: Observation) -> Command:
-        if self._full is None:
-            raise RuntimeError("reset() the policy with a scene before act()")
+    def _model(self, obs: Observation) -> ObstacleModel:
         if obs.frame is None:
             raise ValueError("view='depth' needs perception frames (run the runner with a frame source)")
         st = obs.state
         centres = self.cubes(obs.t_s, obs.frame.depth_m, st.pos_ned_m, st.q_frd_to_ned)
-        self.inner.model = self._full.with_points(centres, self.cell_m * math.sqrt(3.0) / 2.0)
-        return self.inner.act(obs)
-
-    @property
-    def last(self):
-        return self.inner.last
+        return self._full.with_points(centres, self.cell_m * math.sqrt(3.0) / 2.0)

@@ -33,7 +33,7 @@ def _obs(scene: Scene, t_s: float, q=LEVEL) -> Observation:
     return Observation(t_s, t_s, st, 5.0, 60.0, 3.0, frame)
 
 
-def test_that_the_depth_points_lie_on_the_seen_surface_and_their_cubes_cover_it():
+def test_that_the_depth_views_cubes_hold_the_seen_side_of_the_sphere_and_become_its_obstacles():
     scene = Scene(kind="static", static=StaticSpheres(np.array([AHEAD]), np.array([R])))
     pol = make_policy("sps", preset="student_xy", view="depth")
     assert isinstance(pol, DepthView) and pol.name == "sps_depth" and pol.frames_depth_only

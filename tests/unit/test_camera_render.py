@@ -195,7 +195,8 @@ def test_that_ego_motion_changes_the_texture_everywhere_it_should():
 
 
 def test_that_depth_points_back_project_onto_the_sphere_and_cube_keys_thin_them_to_one_per_cube():
-    from perception.camera import DEFAULT_CAMERA, cube_centres, cube_keys, depth_points_ned
+    from perception.camera import DEFAULT_CAMERA, depth_points_ned
+    from perception.cubes import cube_centres, cube_keys
 
     c, r = np.array([9.0, 1.5, -2.5]), 1.2
     scene = Scene(kind="static", static=StaticSpheres(c[None], np.array([r])))
@@ -215,3 +216,9 @@ def test_that_depth_points_back_project_onto_the_sphere_and_cube_keys_thin_them_
     assert cube_centres(cube_keys(flat, 0.1), 0.1, 2) == pytest.approx(np.array([[-3.05, 2.05], [0.05, 0.05]]))
     with pytest.raises(ValueError, match="depth image must be 240×320"):
         depth_points_ned(DEFAULT_CAMERA, np.zeros((10, 10)), pos, q)
+
+
+def test_that_strided_rays_are_the_full_rays_of_every_strided_pixel():
+    cam = CameraConfig()
+    full = cam.rays_cam().reshape(3, cam.height_px, cam.width_px)
+    np.testing.assert_array_equal(cam.rays_cam(3), full[:, ::3, ::3].reshape(3, -1))
