@@ -39,7 +39,7 @@ from policy.loss import binned_imitation_loss, imitation_loss
 from policy.model import StudentConfig, StudentNet, load_backbone_weights
 
 __all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene", "init_from_checkpoint", "InMemorySamples", "batch_loss",
-           "late_sample_weights"]
+           "late_sample_weights", "lr_at_step"]
 
 
 @dataclass(frozen=True)
@@ -69,6 +69,10 @@ class TrainConfig:
     # tools/takeover found the student's flights lost in their last second, models/README.md)
     late_weight: float = 1.0
     late_window_s: float = 2.0
+    # None (default): the learning rate stays lr. A value: cosine decay from lr at the run's first
+    # step to lr_min at its last (epochs x steps per epoch), as nanoGPT does without the warm-up;
+    # a resumed run continues the same curve (lr_at_step). Not in the paper, which gives no schedule.
+    lr_min: float | None = None
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
@@ -79,6 +83,8 @@ class TrainConfig:
             raise ValueError("penalty_horizon_s must be > 0 and penalty_weight >= 0")
         if not (self.late_weight >= 1.0 and self.late_window_s > 0):
             raise ValueError(f"late_weight must be >= 1 and late_window_s > 0, got {self.late_weight}, {self.late_window_s}")
+        if self.lr_min is not None and not 0.0 <= self.lr_min <= self.lr:
+            raise ValueError(f"lr_min must be in [0, lr = {self.lr}], got {self.lr_min}")
 
 
 PRESETS = {
@@ -89,6 +95,15 @@ PRESETS = {
     "cpu": dict(model=StudentConfig(image_size_px=96, state_inputs="speed_alt_y", head="bins"), epochs=12, batch_size=32),
     "paper": dict(model=StudentConfig(image_size_px=224, state_inputs="speed_alt_y"), epochs=60, batch_size=64),
 }
+
+
+def lr_at_step(cfg: TrainConfig, step: int, total_steps: int) -> float:
+    """The learning rate of global step ``step`` (0-based) of a run of ``total_steps``: ``cfg.lr``
+    throughout without ``lr_min``, else the cosine from ``cfg.lr`` (step 0) to ``lr_min`` (the last step)."""
+    if cfg.lr_min is None or total_steps <= 1:
+        return cfg.lr
+    frac = min(max(step / (total_steps - 1), 0.0), 1.0)
+    return cfg.lr_min + 0.5 * (cfg.lr - cfg.lr_min) * (1.0 + math.cos(math.pi * frac))
 
 
 def split_by_scene(shards: list[dict], val_fraction: float, seed: int) -> tuple[list[str], list[str]]:
@@ -305,12 +320,12 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             "n_train": len(tr), "n_val": len(va), "train_shards": len(train_names), "val_shards": len(val_names)}
     (out / "train_info.json").write_text(json.dumps(meta, indent=1))
     row: dict = {}
+    n_steps = math.ceil(len(tr) / cfg.batch_size)
+    if cfg.max_steps_per_epoch:
+        n_steps = min(n_steps, cfg.max_steps_per_epoch)
     for epoch in range(start_epoch, cfg.epochs):
         model.train()
         order = rng.permutation(len(tr)) if p_draw is None else rng.choice(len(tr), size=len(tr), p=p_draw)
-        n_steps = math.ceil(len(tr) / cfg.batch_size)
-        if cfg.max_steps_per_epoch:
-            n_steps = min(n_steps, cfg.max_steps_per_epoch)
         t0 = time.perf_counter()
         tot = 0.0
         bar = tqdm(range(n_steps), desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
@@ -318,6 +333,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             idx = np.sort(order[step * cfg.batch_size:(step + 1) * cfg.batch_size])
             flip = rng.random(len(idx)) < 0.5 if cfg.flip_augment else None
             d, b, st, lab, obs, vset = tr.batch(idx, flip, device)
+            for g in opt.param_groups:
+                g["lr"] = lr_at_step(cfg, epoch * n_steps + step, cfg.epochs * n_steps)
             loss, _, _ = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight, amp)
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
@@ -327,7 +344,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             bar.set_postfix(loss=f"{loss.item():.4f}")
         val_loss, val_vel, val_pen = _evaluate(model, va, cfg, device)
         row = {"epoch": epoch + 1, "train_loss": tot / n_steps, "val_loss": val_loss, "val_velocity_mse": val_vel,
-               "val_penalty": val_pen, "epoch_s": round(time.perf_counter() - t0, 2)}
+               "val_penalty": val_pen, "epoch_s": round(time.perf_counter() - t0, 2), "lr_end": opt.param_groups[0]["lr"]}
         new = not metrics_path.exists()
         with open(metrics_path, "a", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(row))

@@ -49,3 +49,15 @@ def test_that_expert_options_reach_the_policy_and_label_its_rows(tmp_path):
     assert bad.returncode == 2 and "is not KEY=VALUE" in bad.stderr
     bad = _run("--policy", "sps,no_such_option=1", "--out", str(tmp_path))
     assert bad.returncode == 2 and "no_such_option" in bad.stderr
+
+
+def test_that_the_train_split_flies_the_scenes_tools_collect_flies(tmp_path):
+    from policy.collect import CollectConfig, make_jobs
+
+    r = _run("--policy", "straight", "--split", "train", "--scenes", "static", "forest", "--speeds", "5",
+             "--flights", "2", "--workers", "1", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    flown = {json.loads(line)["scene"] for line in (tmp_path / "results.jsonl").read_text().splitlines()}
+    collected = {j.scene for j in make_jobs(CollectConfig(out_dir=tmp_path / "d", n_scenes=6, speeds_m_s=(5.0,)))}
+    assert len(flown) == 4 and flown <= collected  # the first 2 seeds of each kind, the 6 scenes' first 2 cycles
+    assert "train scenes per cell" in (tmp_path / "table.md").read_text()

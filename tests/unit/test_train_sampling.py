@@ -1,10 +1,13 @@
-"""policy.train's late-sample weighting: the last seconds of flights that ended in a collision."""
+"""policy.train's late-sample weighting (the last seconds of flights that ended in a collision) and its
+learning-rate schedule."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from policy.train import TrainConfig, late_sample_weights
+import math
+
+from policy.train import TrainConfig, late_sample_weights, lr_at_step
 
 
 def _shard(t_end_s: float, n: int) -> dict[str, np.ndarray]:
@@ -26,3 +29,20 @@ def test_that_bad_late_weights_are_refused(tmp_path):
     for kw in ({"late_weight": 0.5}, {"late_window_s": 0.0}):
         with pytest.raises(ValueError, match="late_weight must be >= 1 and late_window_s > 0"):
             TrainConfig(dataset_dir=tmp_path, out_dir=tmp_path, **kw)
+
+
+def test_that_the_cosine_schedule_runs_from_lr_to_lr_min_and_none_keeps_lr(tmp_path):
+    cfg = TrainConfig(dataset_dir=tmp_path, out_dir=tmp_path, lr=3e-4, lr_min=3e-5)
+    n = 101
+    lrs = [lr_at_step(cfg, k, n) for k in range(n)]
+    assert lrs[0] == pytest.approx(3e-4, rel=1e-12) and lrs[-1] == pytest.approx(3e-5, rel=1e-12)
+    assert lrs[50] == pytest.approx(0.5 * (3e-4 + 3e-5), rel=1e-12)  # cos(pi/2) = 0 at the middle step
+    assert lrs[25] == pytest.approx(3e-5 + 0.5 * 2.7e-4 * (1 + math.cos(math.pi / 4)), rel=1e-12)
+    assert all(a > b for a, b in zip(lrs, lrs[1:]))  # strictly decreasing
+    const = TrainConfig(dataset_dir=tmp_path, out_dir=tmp_path, lr=3e-4)
+    assert {lr_at_step(const, k, n) for k in range(n)} == {3e-4}
+
+
+def test_that_an_lr_min_above_lr_is_refused(tmp_path):
+    with pytest.raises(ValueError, match=r"lr_min must be in \[0, lr = 0.0003\], got 0.001"):
+        TrainConfig(dataset_dir=tmp_path, out_dir=tmp_path, lr=3e-4, lr_min=1e-3)
