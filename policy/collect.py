@@ -144,12 +144,14 @@ class Job:
         return f"{self.scene.replace(':', '-')}_v{self.speed_m_s:g}_r{self.repeat}" + dagger + ("_guard" if self.guarded else "")
 
 
-def make_jobs(cfg: CollectConfig) -> list[Job]:
+def make_jobs(cfg: CollectConfig, round_id: str | None = None) -> list[Job]:
+    """The collection's jobs; ``round_id``: ``cfg.dagger_round()`` when the caller has it (it
+    hashes the model file), else computed here."""
     from sitl.world import seeds_for_split
 
     k = len(cfg.kinds)
     seeds = seeds_for_split("train", -(-cfg.n_scenes // k), first=cfg.first_seed)  # one seed per kind cycle
-    jobs, rid = [], cfg.dagger_round()
+    jobs, rid = [], cfg.dagger_round() if round_id is None else round_id
     for i in range(cfg.n_scenes):
         kind, seed = cfg.kinds[i % k], seeds[i // k]
         for v in cfg.speeds_m_s:
@@ -262,7 +264,7 @@ def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = 
             raise ValueError(f"{cfg.out_dir} was labelled by {theirs} (shard {shard['name']}), not by {mine}: "
                              "collect into a new --out")
     rid = cfg.dagger_round()
-    jobs = make_jobs(cfg) if jobs is None else [replace(j, round_id=j.round_id or rid) if j.dagger else j for j in jobs]
+    jobs = make_jobs(cfg, rid) if jobs is None else [replace(j, round_id=j.round_id or rid) if j.dagger else j for j in jobs]
     for j in jobs:
         if j.dagger != (cfg.dagger_model is not None) or j.guarded != (cfg.dagger_guard_m is not None) or j.round_id != rid:
             raise ValueError(f"job {j.name} does not belong to this collection (DAgger model {cfg.dagger_model}, "

@@ -55,7 +55,8 @@ __all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "
 
 VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
 HEADS = ("regression", "bins")
-STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8), "speed_alt_y": (7, 8, 9)}  # feature indices kept
+STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8), "speed_alt_y": (7, 8, 9),
+                "vel_speed_alt_y": (0, 1, 2, 7, 8, 9)}  # feature indices kept
 BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
 # feature extractors (StudentConfig.backbone) -> channels of their last feature map (stride 32)
 BACKBONES = {"mobilenet_v3_small": BACKBONE_CHANNELS, "small_cnn": 64}
@@ -77,6 +78,9 @@ class StudentConfig:
     # command; a student fed them learns to repeat its own motion and never starts a dodge in
     # closed loop (causal confusion). On data/cpu a linear fit of the label from the state alone
     # has a validation MSE of 0.076 against 0.114 for the constant, and 0.089 from the depth.
+    # "vel_speed_alt_y" (session 19) adds the velocity back (0..2, not the attitude): the labels
+    # of the expert on the depth frame depend on it (its path model starts from the velocity),
+    # and DAgger labels the student's own states, which is what causal confusion needs.
     state_inputs: str = "full"
     pooling: str = "flatten"  # "flatten": fused tokens in order (B, T·d); "mean": averaged (B, d), sessions 1-4
     positional: bool = True  # learned positional embedding added to each backbone's tokens

@@ -63,11 +63,20 @@ def test_that_remembered_points_stay_where_they_were_seen_as_the_vehicle_flies_o
 
 
 def test_that_the_reactive_planner_dodges_a_sphere_on_the_line_from_the_depth_frames_alone():
-    r = run_flight(FlightSpec("reactive", "static:0", 5.0))  # a seeded course, through policy.sweep (frames on)
-    assert r["outcome"] in ("success", "collision", "out_of_bounds", "timeout") and r["n_decisions"] > 30
-    scene = Scene(kind="static", static=StaticSpheres(np.array([[30.0, 0.0, -3.0]]), np.array([1.0])))
     from perception.sensor_head import SensorHeadConfig
     from policy.frames import SensorFrames
+    from sitl.world import scene_from_spec
+
+    r = run_flight(FlightSpec("reactive", "static:0", 5.0))  # a seeded course, through policy.sweep (frames on)
+    seeded = scene_from_spec("static:0")
+    direct = fly(make_policy("reactive"), seeded, FlightConfig(speed_m_s=5.0),
+                 frame_source=SensorFrames(seeded, SensorHeadConfig(), depth_only=True))
+    # the sweep builds the same policy and depth-only frames: the same flight to the last digit
+    assert (r["outcome"], r["final_x_m"], r["n_decisions"]) == (direct.outcome.value, direct.final_x_m, len(direct.record))
+    assert r["n_decisions"] > 30
+    if r["outcome"] == "collision":
+        assert r["min_clearance_m"] <= 0.0
+    scene = Scene(kind="static", static=StaticSpheres(np.array([[30.0, 0.0, -3.0]]), np.array([1.0])))
 
     res = fly(make_policy("reactive"), scene, FlightConfig(speed_m_s=5.0), frame_source=SensorFrames(scene, SensorHeadConfig()))
     assert res.outcome is Outcome.SUCCESS, (res.outcome, res.final_x_m)

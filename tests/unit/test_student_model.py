@@ -118,8 +118,9 @@ def test_that_wrong_shapes_and_variants_are_refused():
         net(d, b, s[:, :5])
 
 
-@pytest.mark.parametrize("state_inputs, used", [("speed_alt", (7, 8)), ("speed_alt_y", (7, 8, 9))])
-def test_that_speed_alt_state_inputs_hide_the_motion_features_from_the_network(state_inputs, used):
+@pytest.mark.parametrize("state_inputs, used", [("speed_alt", (7, 8)), ("speed_alt_y", (7, 8, 9)),
+                                                     ("vel_speed_alt_y", (0, 1, 2, 7, 8, 9))])
+def test_that_state_inputs_hide_the_features_they_do_not_keep_from_the_network(state_inputs, used):
     torch.manual_seed(0)
     net = StudentNet(StudentConfig(image_size_px=S, state_inputs=state_inputs)).eval()
     d, b, s = _inputs()
@@ -127,7 +128,7 @@ def test_that_speed_alt_state_inputs_hide_the_motion_features_from_the_network(s
     net(d, b, s)[:, 1].sum().backward()
     g = s.grad.abs().sum(dim=0)
     hidden = [i for i in range(STATE_DIM) if i not in used]
-    assert torch.all(g[hidden] == 0)  # velocity / v_set and attitude (and y for speed_alt): exactly no influence
+    assert torch.all(g[hidden] == 0)  # the attitude (the velocity, and y for speed_alt): exactly no influence
     assert torch.all(g[list(used)] > 0)  # v_set, the altitude error (and the course y): used
     full = StudentNet(StudentConfig(image_size_px=S)).eval()
     s2 = s.detach().clone().requires_grad_(True)
