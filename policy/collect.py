@@ -86,6 +86,8 @@ class CollectConfig:
     def __post_init__(self) -> None:
         if self.n_scenes < 1 or self.repeats < 1 or not self.speeds_m_s:
             raise ValueError("need at least one scene, repeat and speed")
+        if self.first_seed < 0:
+            raise ValueError(f"first_seed is an index into the training seeds, >= 0; got {self.first_seed}")
         if self.expert_directions not in ("xy", "paper"):
             raise ValueError(f"expert_directions must be 'xy' or 'paper', got {self.expert_directions!r}")
         if self.dagger_guard_m is not None and (self.dagger_model is None or not math.isfinite(self.dagger_guard_m)):

@@ -132,3 +132,17 @@ def test_that_the_mirror_augmentation_is_the_state_features_of_the_mirrored_flig
     assert lab[0].tolist() == pytest.approx([0.8, -0.6])
     assert obs[0, :, 1].tolist() == pytest.approx([-1.0, 2.0])
     assert torch.equal(d[0, 0], torch.from_numpy(img.astype(np.float16).astype(np.float32)).flip(-1))
+
+
+def test_that_a_first_seed_continues_a_collection_where_a_smaller_one_ended(tmp_path):
+    from policy.collect import CollectConfig, make_jobs
+
+    def scenes(n: int, first: int = 0) -> list[str]:
+        return [j.scene for j in make_jobs(CollectConfig(out_dir=tmp_path, n_scenes=n, first_seed=first, repeats=1,
+                                                                speeds_m_s=(5.0,)))]
+
+    assert scenes(6, first=1) == scenes(9)[3:]  # one seed per cycle of the 3 kinds
+    assert not set(scenes(3)) & set(scenes(6, first=1))
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "collect"), "--out",
+                        str(tmp_path / "d"), "--first-seed", "-1", "--scenes", "3"], capture_output=True, text=True)
+    assert r.returncode == 2 and "first_seed is an index into the training seeds, >= 0; got -1" in r.stderr
