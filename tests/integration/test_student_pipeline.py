@@ -6,6 +6,7 @@ import json
 from dataclasses import replace
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from policy.features import STATE_DIM
@@ -19,7 +20,7 @@ from policy.runner import FlightConfig, fly
 from policy.runtime import OnnxPolicyRuntime
 from policy.student import StudentPolicy
 from policy.sweep import FlightSpec, run_flight
-from policy.train import TrainConfig, train
+from policy.train import TrainConfig, lr_at_step, train
 from perception.sensor_head import SensorHeadConfig
 from sitl.world import scene_from_spec
 
@@ -72,15 +73,19 @@ def test_that_training_wrote_metrics_checkpoints_and_a_curve(pipeline):
     assert len((root / "run" / "metrics.csv").read_text().strip().splitlines()) == 3
 
 
-def test_that_training_with_late_weighted_draws_runs_and_records_its_weighting(pipeline, tmp_path):
+def test_that_training_with_late_weighted_draws_and_a_cosine_schedule_records_both(pipeline, tmp_path):
     root, manifest, *_ = pipeline
     cfg = TrainConfig(dataset_dir=root / "data", out_dir=tmp_path / "late",
-                      model=StudentConfig(image_size_px=SIZE, state_inputs="speed_alt_y", head="bins"), epochs=1,
-                      batch_size=16, max_steps_per_epoch=2, val_fraction=0.5, num_threads=2, late_weight=3.0)
+                      model=StudentConfig(image_size_px=SIZE, state_inputs="speed_alt_y", head="bins"), epochs=2,
+                      batch_size=16, max_steps_per_epoch=2, val_fraction=0.5, num_threads=2, late_weight=3.0,
+                      lr_min=3e-5)
     row = train(cfg, progress=False)
     assert np.isfinite(row["train_loss"])
     info = json.loads((tmp_path / "late" / "train_info.json").read_text())
     assert info["train_config"]["late_weight"] == "3.0" and info["train_config"]["late_window_s"] == "2.0"
+    lr_end = pd.read_csv(tmp_path / "late" / "metrics.csv")["lr_end"].to_numpy()
+    # 2 epochs of 2 steps: the first epoch ends at step 1 of 4, the run at lr_min
+    assert lr_end == pytest.approx([lr_at_step(cfg, 1, 4), 3e-5], rel=1e-9)
 
 
 def test_that_onnxruntime_matches_torch_on_random_and_recorded_inputs(pipeline):
