@@ -157,7 +157,8 @@ def main(a: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="bench_policy_") as tmp:
         tmp = Path(tmp)
         p50, p99, size = onnx_latency(model, a.decisions)
-        rows.append((f"{model.name} (shipped, {size} px, fp32)", p50, p99))
+        shipped = model.resolve() == (ROOT / "models" / "student_fusion.onnx").resolve()
+        rows.append((f"{model.name} ({'shipped' if shipped else '--model'}, {size} px, fp32)", p50, p99))
         p50_paced, p99_paced, _ = onnx_latency(model, paced, pace_hz=30.0)
         rows.append(("  the same, paced at 30 Hz (idle between decisions)", p50_paced, p99_paced))
         big = export_random(224, tmp)
