@@ -251,6 +251,20 @@ def _save_atomic(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _append_metrics(path: Path, row: dict) -> None:
+    """Append one epoch's row; a file begun by an older version keeps its columns (a resumed
+    run from before session 19 has no ``lr_end``), so every row stays under its header."""
+    fields = list(row)
+    if path.exists():
+        with open(path, newline="") as f:
+            fields = next(csv.reader(f), fields)
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        if f.tell() == 0:
+            w.writeheader()
+        w.writerow(row)
+
+
 def _plot(metrics_csv: Path, png: Path) -> None:
     import matplotlib
 
@@ -345,12 +359,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         val_loss, val_vel, val_pen = _evaluate(model, va, cfg, device)
         row = {"epoch": epoch + 1, "train_loss": tot / n_steps, "val_loss": val_loss, "val_velocity_mse": val_vel,
                "val_penalty": val_pen, "epoch_s": round(time.perf_counter() - t0, 2), "lr_end": opt.param_groups[0]["lr"]}
-        new = not metrics_path.exists()
-        with open(metrics_path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(row))
-            if new:
-                w.writeheader()
-            w.writerow(row)
+        _append_metrics(metrics_path, row)
         score = val_loss if not math.isnan(val_loss) else row["train_loss"]
         if score < best:
             best = score

@@ -46,3 +46,20 @@ def test_that_the_cosine_schedule_runs_from_lr_to_lr_min_and_none_keeps_lr(tmp_p
 def test_that_an_lr_min_above_lr_is_refused(tmp_path):
     with pytest.raises(ValueError, match=r"lr_min must be in \[0, lr = 0.0003\], got 0.001"):
         TrainConfig(dataset_dir=tmp_path, out_dir=tmp_path, lr=3e-4, lr_min=1e-3)
+
+
+def test_that_a_metrics_file_from_before_lr_end_keeps_its_columns_when_a_resumed_run_appends(tmp_path):
+    import pandas as pd
+
+    from policy.train import _append_metrics
+
+    old = tmp_path / "old.csv"
+    old.write_text("epoch,train_loss,val_loss\n1,1.5,1.6\n")
+    _append_metrics(old, {"epoch": 2, "train_loss": 1.4, "val_loss": 1.55, "lr_end": 3e-5})
+    df = pd.read_csv(old)
+    assert list(df.columns) == ["epoch", "train_loss", "val_loss"] and df.epoch.tolist() == [1, 2]
+    assert df.val_loss.tolist() == [1.6, 1.55]
+    new = tmp_path / "new.csv"
+    _append_metrics(new, {"epoch": 1, "lr_end": 3e-4})
+    _append_metrics(new, {"epoch": 2, "lr_end": 3e-5})
+    assert pd.read_csv(new).to_dict("list") == {"epoch": [1, 2], "lr_end": [3e-4, 3e-5]}
