@@ -257,7 +257,9 @@ class ObstacleModel:
         (policy.experts.visible, ``view="depth"``)."""
         view = self.subset(np.zeros(len(self.sr), bool), np.zeros(len(self.cr), bool), np.zeros(len(self.dr), bool))
         c = np.asarray(centers_ned_m, dtype=np.float64).reshape(-1, 3)
-        c = np.ascontiguousarray(c[np.argsort(c[:, 0], kind="stable")])
+        if np.any(c[1:, 0] < c[:-1, 0]):  # the kernels' broad phase needs them by x; cube centres come so
+            c = c[np.argsort(c[:, 0], kind="stable")]
+        c = np.ascontiguousarray(c)
         view.sc, view.sx = c, np.ascontiguousarray(c[:, 0])
         view.sr, view.sr_max = np.full(len(c), float(radius_m)), float(radius_m)
         return view

@@ -126,3 +126,14 @@ def test_that_a_view_with_memory_keeps_what_it_saw_for_that_long_and_then_forget
         make_policy("sps", view_memory_s=1.0)
     with pytest.raises(ValueError, match="view_memory_s must be >= 0"):
         make_policy("sps", view="camera", view_memory_s=-1.0)
+
+
+def test_that_point_obstacles_are_kept_in_x_order_whatever_order_they_come_in():
+    scene = Scene(kind="static", static=StaticSpheres(np.array([[20.0, 0.0, -3.0]]), np.array([1.0])))
+    full = ObstacleModel(scene, make_policy("sps").feas)
+    pts = np.array([[5.0, 1.0, -3.0], [2.0, -1.0, -3.0], [5.0, 0.0, -2.0], [9.0, 0.5, -3.0]])
+    m = full.with_points(pts, 0.1)
+    assert m.sx.tolist() == [2.0, 5.0, 5.0, 9.0] and m.sc[:, 1].tolist() == [-1.0, 1.0, 0.0, 0.5]  # stable
+    assert np.all(m.sr == 0.1) and m.sr_max == 0.1 and len(m.cr) == 0 and len(m.dr) == 0
+    ordered = full.with_points(m.sc, 0.1)
+    assert np.array_equal(ordered.sc, m.sc) and ordered.sc.flags.c_contiguous

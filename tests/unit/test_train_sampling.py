@@ -2,10 +2,10 @@
 learning-rate schedule."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
-
-import math
 
 from policy.train import TrainConfig, late_sample_weights, lr_at_step
 
