@@ -275,8 +275,7 @@ class ObstacleModel:
         have = len(self._lat)
         if rows > have:
             k = np.arange(have, max(rows, 2 * have, 64))
-            new = np.stack([self.scene.obstacles_at(i * self.cfg.dyn_dt_s).sphere_centers_ned_m[self.n_static:]
-                            for i in k.tolist()])
+            new = self.scene.dynamic_centers_at(k * self.cfg.dyn_dt_s)  # = obstacles_at(k dt), row by row
             self._lat = np.ascontiguousarray(np.concatenate([self._lat, new]), dtype=np.float64)
         return self._lat
 
@@ -584,7 +583,9 @@ class CandidateExpert:
         self.launch_accel_m_s2 = launch_accel_m_s2
         self.model: ObstacleModel | None = None
         self.v_set_m_s = 0.0
-        self.last: Evaluation | None = None
+        self._last: Evaluation | None = None
+        self._last_raw: tuple | None = None  # kernels.decide_state's result, until ``last`` is read
+        self._state_path = False  # act through kernels.decide_state (set by reset)
         self._wp_axes: tuple | None = None
         self.prev_dir = np.zeros(3)
 
@@ -619,6 +620,7 @@ class CandidateExpert:
         self._first: np.ndarray | None = None  # subclasses: self.coinciding() once their waypoints are set
         self._wp_axes: tuple | None = None  # the frame the cached waypoint offsets are for
         self.prev_dir = np.zeros(3)  # unit direction of the last decision (continuity_direction)
+        self._state_path = self._compiled_act()
 
     def continuity_direction(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
         """d_prev of the continuity term (ScoreConfig): the last decision's direction, or with
@@ -718,8 +720,51 @@ class CandidateExpert:
     def feas_speed_floor(self) -> float:
         return 1.0
 
-    def act(self, obs: Observation) -> Command:
-        t0 = time.perf_counter()
+    @property
+    def last(self) -> Evaluation | None:
+        """The last decision (tests, plots, debugging); built on first access after a compiled one."""
+        if self._last_raw is not None:
+            wp, pieces, clear, score, i, margin, k, h = self._last_raw[:8]
+            self._last, self._last_raw = Evaluation(wp, clear, score, i, margin, k, pieces, h), None
+        return self._last
+
+    @last.setter
+    def last(self, ev: Evaluation | None) -> None:
+        self._last, self._last_raw = ev, None
+
+    def _compiled_act(self) -> bool:
+        """Whether :meth:`act` can decide in one compiled call (:func:`kernels.decide_state`): the
+        compiled kernels, no dead-end check, the course axis and the previous decision as the
+        continuity reference; otherwise it goes through :meth:`_evaluate` and :meth:`select`."""
+        return (self.model.compiled and self.feas.continuation_steps == 0 and self.axis_mode == "course"
+                and self.score_cfg.continuity_ref == "previous")
+
+    def _act_state(self, obs: Observation, speed: float) -> tuple[float, float, float, float]:
+        """One decision in one compiled call, at the commanded ``speed``: the unit direction to
+        the chosen waypoint and its clearance. Same arithmetic as :meth:`_evaluate` then :meth:`select` (tested); the Python
+        here is kept to a few attribute reads, since between simulator steps it runs with cold
+        caches and each numpy call would cost microseconds of the planning time."""
+        m, st = self.model, obs.state
+        if self._wp_axes is not COURSE_FRAME:
+            self._wp_axes, self._wp_off = COURSE_FRAME, self.waypoint_offsets(COURSE_FRAME)
+        if self._first is None:
+            self._first = np.arange(len(self._wp_off))
+        if obs.t_s < 0 and len(m.dr):
+            raise ValueError(f"dynamic obstacles are predicted from t = 0 on, asked for t = {obs.t_s} s")
+        (px, py, pz), (vx, vy, vz) = st.pos_ned_m, st.vel_ned_m_s
+        speed = max(speed, self.feas_speed_floor())
+        while True:
+            r = kernels.decide_state(
+                float(px), float(py), float(pz), float(vx), float(vy), float(vz), self._wp_off, self._first, speed,
+                obs.t_s, obs.goal_x_m, obs.hold_alt_m, COURSE_AXIS, self._prm, self.prev_dir, self.feas.path_samples,
+                m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr)
+            if r[4] >= 0:
+                break
+            m.ensure_lattice(r[8])  # the paths reach past the dynamic-obstacle lattice
+        self._last_raw, self.prev_dir = r, r[12]
+        return r[9], r[10], r[11], (r[2][r[4]] if self.feas.trapped_speed_factor < 1.0 else math.inf)
+
+    def _act_general(self, obs: Observation) -> tuple[float, float, float, float]:
         p = np.array(obs.state.pos_ned_m, dtype=np.float64)
         v0 = np.array(obs.state.vel_ned_m_s, dtype=np.float64)
         axis = self.sampling_axis(v0)
@@ -730,14 +775,18 @@ class CandidateExpert:
         dx, dy, dz = (ev.waypoints_ned_m[ev.index] - p).tolist()
         n = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
         self.prev_dir = np.array([dx / n, dy / n, dz / n])
+        return dx / n, dy / n, dz / n, ev.clearance_m[ev.index]
+
+    def act(self, obs: Observation) -> Command:
+        t0 = time.perf_counter()
         speed = self.commanded_speed(obs)
-        if self.feas.trapped_speed_factor < 1.0 and ev.clearance_m[ev.index] <= self.feas.trapped_margin_m:
+        ux, uy, uz, clear = self._act_state(obs, speed) if self._state_path else self._act_general(obs)
+        if self.feas.trapped_speed_factor < 1.0 and clear <= self.feas.trapped_margin_m:
             speed *= self.feas.trapped_speed_factor
         if not self.vertical_allowed():  # xy-only: fly the horizontal direction, hold the course altitude
-            h = speed / max(math.hypot(dx / n, dy / n), 1e-9)
-            return Command((dx / n * h, dy / n * h, math.nan), hold_alt_m=obs.hold_alt_m,
-                           plan_time_s=time.perf_counter() - t0)
-        return Command((speed * (dx / n), speed * (dy / n), speed * (dz / n)), plan_time_s=time.perf_counter() - t0)
+            h = speed / max(math.hypot(ux, uy), 1e-9)
+            return Command((ux * h, uy * h, math.nan), hold_alt_m=obs.hold_alt_m, plan_time_s=time.perf_counter() - t0)
+        return Command((speed * ux, speed * uy, speed * uz), plan_time_s=time.perf_counter() - t0)
 
 
 class StraightLine:

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["response_k", "response_paths", "spheres_min", "cylinders_min", "dynamic_near", "dynamic_min",
-           "dynamic_pieces", "sampled_pieces", "decide", "N_PARAMS"]
+           "dynamic_pieces", "sampled_pieces", "decide", "decide_state", "N_PARAMS"]
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -99,17 +99,17 @@ def dynamic_near(lat: np.ndarray, k_lo: int, k_hi: int, r: np.ndarray, lo: np.nd
     + radius of the box [lo, hi]; the boxes are those of every sphere's centre over those steps."""
     N = lat.shape[1]
     keep = np.empty(N, dtype=np.int64)
-    cmin, cmax = np.empty((N, 3)), np.empty((N, 3))
+    cmin, cmax = np.full((N, 3), np.inf), np.full((N, 3), -np.inf)
+    for k in range(k_lo, k_hi + 1):  # row by row: the lattice is (K, N, 3), so this reads it in order
+        for n in range(N):
+            for ax in range(3):
+                x = lat[k, n, ax]
+                cmin[n, ax], cmax[n, ax] = min(cmin[n, ax], x), max(cmax[n, ax], x)
     m = 0
     for n in range(N):
         ok = True
         for ax in range(3):
-            lo_, hi_ = np.inf, -np.inf
-            for k in range(k_lo, k_hi + 1):
-                x = lat[k, n, ax]
-                lo_, hi_ = min(lo_, x), max(hi_, x)
-            cmin[n, ax], cmax[n, ax] = lo_, hi_
-            if not (hi_ > lo[ax] - pad - r[n] and lo_ < hi[ax] + pad + r[n]):
+            if not (cmax[n, ax] > lo[ax] - pad - r[n] and cmin[n, ax] < hi[ax] + pad + r[n]):
                 ok = False
         if ok:
             keep[m] = n
@@ -126,14 +126,35 @@ def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: np.n
     lat (K, N, 3): obstacle centres at lattice steps 0 .. K−1 (linearly interpolated in
     between); out (C, J). Between two samples both the vehicle and the obstacle move linearly,
     so the closest approach in an interval is the distance of the relative segment to 0 (exact).
-    A sphere's centres at a candidate's sample times are reused for a later candidate with the
-    same times (SPS: every waypoint is on one sphere, so every path has the same times).
+    A sphere's centres at a candidate's sample times are reused for every candidate with the
+    same times (SPS: every waypoint is on one sphere, so its paths' times differ by rounding at most).
     A candidate whose samples' box stays farther than ``pad`` + radius from a sphere's swept box
     (``cmin``, ``cmax`` (N, 3): its centre over every lattice row the interpolation reads, up to
     floor(max lattice_x) + 1, as :func:`dynamic_pieces` passes them) skips that sphere: it could
-    only give a clearance above ``pad``, as for the static kernels."""
+    only give a clearance above ``pad``, as for the static kernels; so does a piece whose own box
+    (the vehicle's two samples) and the sphere centre's (its two interpolated centres) are more
+    than that apart on one axis."""
     C, J1 = lattice_x.shape
-    cen = np.empty((J1, 3))
+    # candidates with equal sample times share one set of interpolated centres per sphere: group
+    # them (SPS's waypoints are all on one sphere, so its paths' times differ at most by rounding:
+    # a few groups; neighbours in the order of the last time are compared row by row)
+    order = np.argsort(lattice_x[:, J1 - 1])
+    group, rep = np.empty(C, dtype=np.int64), np.empty(C, dtype=np.int64)
+    G = 0
+    for o in range(C):
+        ci = order[o]
+        same = G > 0
+        if same:
+            for j in range(J1):
+                if lattice_x[ci, j] != lattice_x[rep[G - 1], j]:
+                    same = False
+                    break
+        if not same:
+            rep[G] = ci
+            G += 1
+        group[ci] = G - 1
+    cen_g = np.empty((G, J1, 3))
+    filled = np.full(G, -1, dtype=np.int64)  # filled[g] = the sphere whose centres cen_g[g] holds
     plo, phi = np.empty((C, 3)), np.empty((C, 3))
     for ci in range(C):
         for ax in range(3):
@@ -144,18 +165,14 @@ def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: np.n
     for n in near:
         rn = r[n]
         reach = pad + rn
-        filled = -1  # the candidate whose sample times the centres in cen are for
         for ci in range(C):
             if (cmax[n, 0] < plo[ci, 0] - reach or cmin[n, 0] > phi[ci, 0] + reach or cmax[n, 1] < plo[ci, 1] - reach
                     or cmin[n, 1] > phi[ci, 1] + reach or cmax[n, 2] < plo[ci, 2] - reach or cmin[n, 2] > phi[ci, 2] + reach):
                 continue
-            same = filled >= 0
-            for j in range(J1):
-                if not same or lattice_x[ci, j] != lattice_x[filled, j]:
-                    same = False
-                    break
-            if not same:
-                filled = ci
+            g = group[ci]
+            cen = cen_g[g]
+            if filled[g] != n:
+                filled[g] = n
                 for j in range(J1):
                     x = lattice_x[ci, j]
                     i = int(math.floor(x + 1e-9))
@@ -163,6 +180,16 @@ def dynamic_min(pos: np.ndarray, lattice_x: np.ndarray, lat: np.ndarray, r: np.n
                     for ax in range(3):
                         cen[j, ax] = (1.0 - f) * lat[i, n, ax] + f * lat[i + 1, n, ax]
             for j in range(J1 - 1):
+                # the piece's own box test: within the piece both points move linearly, so where
+                # the two boxes are more than ``reach`` apart on one axis they are at all times
+                far = False
+                for ax in range(3):
+                    p0, p1, c0, c1 = pos[ci, j, ax], pos[ci, j + 1, ax], cen[j, ax], cen[j + 1, ax]
+                    if min(p0, p1) - max(c0, c1) > reach or min(c0, c1) - max(p0, p1) > reach:
+                        far = True
+                        break
+                if far:
+                    continue
                 ex, ey, ez = pos[ci, j, 0] - cen[j, 0], pos[ci, j, 1] - cen[j, 1], pos[ci, j, 2] - cen[j, 2]
                 gx = pos[ci, j + 1, 0] - cen[j + 1, 0] - ex
                 gy = pos[ci, j + 1, 1] - cen[j + 1, 1] - ey
@@ -401,3 +428,31 @@ def decide(p: np.ndarray, v0: np.ndarray, wp: np.ndarray, first: np.ndarray, spe
     _score(p, d, length, short, axis, goal, course_alt, prm, prev, rescored)
     i, margin, k = _relax_select(short, rescored, prm)
     return pieces, clear, score, i, margin, k, h, 0
+
+
+@njit(**_JIT)
+def decide_state(px: float, py: float, pz: float, vx: float, vy: float, vz: float, off: np.ndarray, first: np.ndarray,
+                 speed: float, t_s: float, goal_x: float, course_alt: float, axis: np.ndarray, prm: np.ndarray,
+                 prev: np.ndarray, J: int, sx: np.ndarray, sc: np.ndarray, sr: np.ndarray, sr_max: float,
+                 cx: np.ndarray, cxy: np.ndarray, cr: np.ndarray, ch: np.ndarray, cr_max: float, bounds: np.ndarray,
+                 lat: np.ndarray, dr: np.ndarray):
+    """:func:`decide` for the waypoints ``p + off`` (offsets (C, 3)) from the state given as
+    scalars, the whole of CandidateExpert.act's arithmetic in one call (the Python around a
+    call runs with cold caches between simulator steps, so every numpy call there costs
+    microseconds). Returns (waypoints, then decide's eight values, then the unit direction to
+    the chosen waypoint as ux, uy, uz and as a new array (3,), the next decision's d_prev;
+    zeros when no decision was made, index < 0)."""
+    p = np.empty(3)
+    p[0], p[1], p[2] = px, py, pz
+    v0 = np.empty(3)
+    v0[0], v0[1], v0[2] = vx, vy, vz
+    wp = off + p
+    pieces, clear, score, i, margin, k, h, rows = decide(p, v0, wp, first, speed, t_s, goal_x, course_alt, axis, prm,
+                                                         prev, J, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, bounds,
+                                                         lat, dr)
+    u = np.zeros(3)
+    if i >= 0:
+        dx, dy, dz = wp[i, 0] - px, wp[i, 1] - py, wp[i, 2] - pz
+        n = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+        u[0], u[1], u[2] = dx / n, dy / n, dz / n
+    return wp, pieces, clear, score, i, margin, k, h, rows, u[0], u[1], u[2], u

@@ -70,18 +70,27 @@ def random_acceleration_centers(
     knot_v: np.ndarray,
     acc_ned_m_s2: np.ndarray,
     knot_dt_s: float,
-    t_s: float,
+    t_s: float | np.ndarray,
     box_min_ned_m: np.ndarray,
     box_max_ned_m: np.ndarray,
 ) -> np.ndarray:
-    """Centres (N, 3) of the random-acceleration group at ``t_s`` (see the module docstring)."""
+    """Centres (N, 3) of the random-acceleration group at ``t_s`` (see the module docstring);
+    for an array of times (T,), the centres (T, N, 3) at each, bit-identical to asking one by one."""
     n_knots = acc_ned_m_s2.shape[1]
-    if knot_p.shape[0] == 0:
-        return np.zeros((0, 3))
     horizon_s = n_knots * knot_dt_s
-    tf = fold_time(t_s, horizon_s)
-    k = min(int(tf // knot_dt_s), n_knots - 1)
-    tau = tf - k * knot_dt_s
-    a = acc_ned_m_s2[:, k]
-    p = knot_p[:, k] + knot_v[:, k] * tau + 0.5 * a * tau * tau
+    if np.ndim(t_s) == 0:
+        if knot_p.shape[0] == 0:
+            return np.zeros((0, 3))
+        tf = fold_time(t_s, horizon_s)
+        k = min(int(tf // knot_dt_s), n_knots - 1)
+        tau = tf - k * knot_dt_s
+        a = acc_ned_m_s2[:, k]
+        p = knot_p[:, k] + knot_v[:, k] * tau + 0.5 * a * tau * tau
+        return fold_into_box(p, box_min_ned_m, box_max_ned_m)
+    t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+    tf = horizon_s - np.abs(np.mod(t, 2.0 * horizon_s) - horizon_s)  # fold_time, element by element
+    k = np.minimum((tf // knot_dt_s).astype(np.int64), n_knots - 1)
+    tau = (tf - k * knot_dt_s)[:, None, None]
+    a = acc_ned_m_s2[:, k].transpose(1, 0, 2)  # (T, N, 3)
+    p = knot_p[:, k].transpose(1, 0, 2) + knot_v[:, k].transpose(1, 0, 2) * tau + 0.5 * a * tau * tau
     return fold_into_box(p, box_min_ned_m, box_max_ned_m)

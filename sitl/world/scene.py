@@ -152,8 +152,10 @@ class ConstantVelocitySpheres(_ArrayEq):
         if np.any(self.box_max_ned_m <= self.box_min_ned_m):
             raise ValueError(f"{name}: box_max_ned_m must exceed box_min_ned_m on every axis")
 
-    def centers_at(self, t_s: float) -> np.ndarray:
-        return fold_into_box(self.centers0_ned_m + self.vel_ned_m_s * t_s, self.box_min_ned_m, self.box_max_ned_m)
+    def centers_at(self, t_s: float | np.ndarray) -> np.ndarray:
+        """(N, 3) at ``t_s``; (T, N, 3) for an array of times (T,)."""
+        t = t_s if np.ndim(t_s) == 0 else np.asarray(t_s, dtype=np.float64).reshape(-1, 1, 1)
+        return fold_into_box(self.centers0_ned_m + self.vel_ned_m_s * t, self.box_min_ned_m, self.box_max_ned_m)
 
 
 @dataclass(frozen=True, eq=False)
@@ -203,7 +205,8 @@ class RandomAccelerationSpheres(_ArrayEq):
         """After this, time ping-pongs back along the stored trajectory."""
         return self.acc_ned_m_s2.shape[1] * self.knot_dt_s
 
-    def centers_at(self, t_s: float) -> np.ndarray:
+    def centers_at(self, t_s: float | np.ndarray) -> np.ndarray:
+        """(N, 3) at ``t_s``; (T, N, 3) for an array of times (T,)."""
         return random_acceleration_centers(
             self._knot_p, self._knot_v, self.acc_ned_m_s2, self.knot_dt_s, t_s,
             self.box_min_ned_m, self.box_max_ned_m,
@@ -284,6 +287,13 @@ class Scene(_ArrayEq):
             self.random_acceleration.centers_at(t_s),
         ])
         return dataclasses.replace(snap, sphere_centers_ned_m=centers)
+
+    def dynamic_centers_at(self, t_s: np.ndarray) -> np.ndarray:
+        """Centres (T, N_dyn, 3) of the moving spheres (constant-velocity, then random-acceleration:
+        the order of ``obstacles_at``) at each of the times ``t_s`` (T,), in one call; each row is
+        bit-identical to ``obstacles_at(t).sphere_centers_ned_m[n_static:]``."""
+        t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        return np.concatenate([self.constant_velocity.centers_at(t), self.random_acceleration.centers_at(t)], axis=1)
 
     def clearance_many(
         self, pos_ned_m: np.ndarray, t_s: float, vehicle_radius_m: float,

@@ -53,22 +53,44 @@ def test_that_the_compiled_clearance_equals_the_numpy_reference(spec, path_model
         _compare(ref.piece_clearance(p, v0, d, length, t_s, speed), fast.piece_clearance(p, v0, d, length, t_s, speed))
 
 
-@pytest.mark.parametrize("spec", ["mixed:2000012", "mixed:2000016"])
-def test_that_moving_spheres_skipped_per_candidate_leave_same_time_paths_as_the_reference(spec):
-    """SPS's paths all have the same sample times (one sphere), so the moving spheres' centres
-    are cached across candidates while far candidates skip a sphere by its swept box
-    (kernels.dynamic_min): exact below the pad, against the numpy reference that skips nothing."""
+def _compare_sphere_paths(spec: str, seed: int, lengths) -> None:
+    """Paths of one length pattern (``lengths(rng, n)``, e.g. one waypoint sphere) through a
+    mixed scene's moving spheres, numba against the numpy reference that skips nothing."""
     scene = scene_from_spec(spec)
     ref = ObstacleModel(scene, FeasibilityConfig(kernels="numpy"))
     fast = ObstacleModel(scene, FeasibilityConfig(kernels="numba"))
-    rng = np.random.default_rng(11)
+    rng = np.random.default_rng(seed)
     for _ in range(12):
         p = np.array([rng.uniform(15.0, 45.0), rng.uniform(-6.0, 6.0), -rng.uniform(1.0, 9.0)])
         v0 = np.array([rng.uniform(5.0, 17.0), rng.uniform(-3.0, 3.0), rng.uniform(-1.0, 1.0)])
-        d, _ = _candidates(rng, 40)
-        length = np.full(len(d), rng.uniform(10.0, 42.5))  # one waypoint sphere: equal times
+        d, _ = _candidates(rng, 41)
+        length = lengths(rng, len(d))
         t_s, speed = rng.uniform(0.0, 20.0), rng.uniform(5.0, 17.0)
         _compare(ref.piece_clearance(p, v0, d, length, t_s, speed), fast.piece_clearance(p, v0, d, length, t_s, speed))
+
+
+@pytest.mark.parametrize("spec", ["mixed:2000012", "mixed:2000016"])
+def test_that_moving_spheres_skipped_per_candidate_leave_same_time_paths_as_the_reference(spec):
+    """SPS's paths all have the same sample times (one sphere), so the moving spheres' centres
+    are cached across candidates while far candidates skip a sphere by its swept box, and far
+    pieces by their own (kernels.dynamic_min): exact below the pad, against the reference."""
+    _compare_sphere_paths(spec, 11, lambda rng, n: np.full(n, rng.uniform(10.0, 42.5)))
+
+
+def _one_ulp_apart(rng: np.random.Generator, n: int) -> np.ndarray:
+    r = rng.uniform(10.0, 42.5)
+    length = np.where(np.arange(n) % 2 == 0, r, np.nextafter(r, np.inf))
+    length[::7] = r + 3.0
+    return length
+
+
+@pytest.mark.parametrize("spec", ["mixed:2000012", "mixed:2000016"])
+def test_that_paths_whose_times_differ_by_rounding_get_their_own_moving_sphere_centres(spec):
+    """SPS's waypoint distances |p + offset − p| differ in the last bit, so its paths' sample
+    times fall into a few groups that are equal only within each: kernels.dynamic_min groups
+    the candidates by their exact times and interpolates each sphere once per group. Alternating
+    lengths one ulp apart (and a third, distinct length) must each match the numpy reference."""
+    _compare_sphere_paths(spec, 12, _one_ulp_apart)
 
 
 def test_that_a_candidate_beyond_pad_plus_radius_of_a_moving_spheres_swept_box_skips_it():
@@ -187,6 +209,42 @@ def test_that_the_one_call_decision_chooses_as_the_python_selection_does(spec, e
         np.testing.assert_allclose(ea.score[near], eb.score[near], atol=1e-6)
         relaxed += ea.relax_steps > 0 or ea.horizon_pieces < fast.feas.path_samples
     assert relaxed >= 3  # the draw reaches the relaxation branches
+
+
+@pytest.mark.parametrize("spec, expert, kw", [("static:2000017", "sps", {}), ("mixed:2000018", "sps", {}),
+                                              ("mixed:2000018", "grid", {}), ("forest:2000019", "sps", {}),
+                                              ("mixed:2000018", "sps", dict(preset="student_xy")),
+                                              ("static:2000017", "sps", dict(trapped_speed_factor=0.5, trapped_margin_m=0.3))])
+def test_that_the_one_call_act_flies_the_same_command_as_the_step_by_step_one(spec, expert, kw):
+    """CandidateExpert.act decides in one compiled call (kernels.decide_state: waypoints, check,
+    choice and direction) where it can; the step-by-step path (waypoints in numpy, _evaluate,
+    select) must give the same command and the same decision, bit for bit, along one course,
+    and both must leave the same direction for the continuity term."""
+    scene = scene_from_spec(spec)
+    one, steps = make_policy(expert, **kw), make_policy(expert, **kw)
+    for p in (one, steps):
+        p.reset(scene, 13.0)
+    steps._state_path = False
+    assert one._state_path
+    rng = np.random.default_rng(10)
+    trapped = 0
+    for k in range(40):
+        pos = (rng.uniform(5.0, 50.0), rng.uniform(-6.0, 6.0), -rng.uniform(2.0, 5.0))
+        vel = (rng.uniform(5.0, 13.0), rng.uniform(-2.0, 2.0), rng.uniform(-0.5, 0.5))
+        t_s = 0.5 * k  # forward in time, as in flight: the moving spheres' lattice grows on the way
+        obs = Observation(t_s, t_s, VehicleState(int(t_s * 1e6), pos, vel, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                          13.0, 60.0, 3.0)
+        a, b = one.act(obs), steps.act(obs)
+        np.testing.assert_array_equal(np.array(a.vel_ned_m_s), np.array(b.vel_ned_m_s))
+        assert a.hold_alt_m == b.hold_alt_m or (math.isnan(a.hold_alt_m) and math.isnan(b.hold_alt_m))
+        ea, eb = one.last, steps.last
+        assert (ea.index, ea.relax_steps, ea.horizon_pieces, ea.margin_m) == (eb.index, eb.relax_steps, eb.horizon_pieces, eb.margin_m)
+        for f in ("waypoints_ned_m", "clearance_m", "score", "piece_clearance_m"):
+            np.testing.assert_array_equal(getattr(ea, f), getattr(eb, f))
+        np.testing.assert_array_equal(one.prev_dir, steps.prev_dir)
+        trapped += ea.clearance_m[ea.index] <= 0.3
+    if "trapped_speed_factor" in kw:
+        assert trapped > 0  # the slowed-down command was compared too
 
 
 def test_that_the_coinciding_sps_waypoints_are_the_four_straight_ones():

@@ -178,6 +178,23 @@ def test_that_dynamic_obstacles_are_a_drift_free_function_of_time():
         assert step < 0.05  # continuous: at most a few cm per ms
 
 
+def test_that_the_moving_spheres_at_many_times_equal_each_time_asked_alone():
+    """Scene.dynamic_centers_at (the experts' prediction lattice, one call) against obstacles_at
+    time by time, bit for bit: inside the random-acceleration horizon, past it (time ping-pongs
+    back along the stored trajectory) and exactly on knot boundaries."""
+    scene = generate_scene("mixed", 6)
+    horizon = scene.random_acceleration.horizon_s
+    times = np.concatenate([np.arange(0, 400) * 0.1, [horizon, horizon + 0.05, 2 * horizon, 2 * horizon + 1e-9, 1234.5]])
+    many = scene.dynamic_centers_at(times)
+    n_static = len(scene.static.radii_m)
+    assert many.shape == (len(times), scene.n_spheres - n_static, 3)
+    for t, row in zip(times.tolist(), many):
+        np.testing.assert_array_equal(row, scene.obstacles_at(t).sphere_centers_ned_m[n_static:])
+    assert np.ptp(many[:, :, 0], axis=0).min() > 0.1  # every sphere really moves over the 40 s
+    static = generate_scene("static", 6)
+    assert static.dynamic_centers_at(times).shape == (len(times), 0, 3)
+
+
 def test_that_constant_velocity_reflects_elastically_at_the_box():
     g = ConstantVelocitySpheres([[1.0, 0.0, -5.0]], [[1.0, 0.5, 0.0]], [0.5],
                                 box_min_ned_m=[0.0, -10.0, -10.0], box_max_ned_m=[2.0, 10.0, 0.0])
