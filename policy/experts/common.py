@@ -621,6 +621,8 @@ class CandidateExpert:
         self._wp_axes: tuple | None = None  # the frame the cached waypoint offsets are for
         self.prev_dir = np.zeros(3)  # unit direction of the last decision (continuity_direction)
         self._state_path = self._compiled_act()
+        if self._state_path:
+            self._load_kernel()
 
     def continuity_direction(self, vel_ned_m_s: np.ndarray) -> np.ndarray:
         """d_prev of the continuity term (ScoreConfig): the last decision's direction, or with
@@ -739,6 +741,17 @@ class CandidateExpert:
         return (self.model.compiled and self.feas.continuation_steps == 0 and self.axis_mode == "course"
                 and self.score_cfg.continuity_ref == "previous")
 
+    def _load_kernel(self) -> None:
+        """One :func:`kernels.decide_state` call on a trivial problem (one waypoint 5 m ahead, at
+        t = 0) with this expert's own scene arrays and settings, so with the argument types of
+        :meth:`_act_state`: numba loads the compiled code from its disk cache (or compiles it)
+        now. That takes 0.2-0.4 s on this machine, once per process and signature; without this
+        the flight's first decision would, stalling the control loop and the planning time."""
+        m = self.model
+        kernels.decide_state(0.0, 0.0, -1.0, 0.0, 0.0, 0.0, np.array([[5.0, 0.0, 0.0]]), np.zeros(1, dtype=np.int64), 1.0,
+                             0.0, 0.0, 1.0, COURSE_AXIS, self._prm, self.prev_dir, self.feas.path_samples,
+                             m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr)
+
     def _act_state(self, obs: Observation, speed: float) -> tuple[float, float, float, float]:
         """One decision in one compiled call, at the commanded ``speed``: the unit direction to
         the chosen waypoint and its clearance. Same arithmetic as :meth:`_evaluate` then :meth:`select` (tested); the Python
@@ -756,7 +769,7 @@ class CandidateExpert:
         while True:
             r = kernels.decide_state(
                 float(px), float(py), float(pz), float(vx), float(vy), float(vz), self._wp_off, self._first, speed,
-                obs.t_s, obs.goal_x_m, obs.hold_alt_m, COURSE_AXIS, self._prm, self.prev_dir, self.feas.path_samples,
+                float(obs.t_s), float(obs.goal_x_m), float(obs.hold_alt_m), COURSE_AXIS, self._prm, self.prev_dir, self.feas.path_samples,
                 m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr)
             if r[4] >= 0:
                 break

@@ -456,3 +456,4 @@ def decide_state(px: float, py: float, pz: float, vx: float, vy: float, vz: floa
         n = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
         u[0], u[1], u[2] = dx / n, dy / n, dz / n
     return wp, pieces, clear, score, i, margin, k, h, rows, u[0], u[1], u[2], u
+

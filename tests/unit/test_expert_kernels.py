@@ -247,6 +247,33 @@ def test_that_the_one_call_act_flies_the_same_command_as_the_step_by_step_one(sp
         assert trapped > 0  # the slowed-down command was compared too
 
 
+@pytest.mark.parametrize("spec, expert", [("mixed:2000018", "sps"), ("forest:2000019", "grid")])
+def test_that_reset_loads_the_compiled_decision_with_the_types_act_calls_it_with(spec, expert, monkeypatch):
+    """reset() calls kernels.decide_state once (CandidateExpert._load_kernel), so that numba's
+    load or compile happens there and not in the flight's first decision. That only works if
+    it passes the argument types act passes (numba keeps one compiled version per signature):
+    plain floats even for an int time, the read-only shared axis, the scene's own arrays."""
+    import numba
+
+    from policy.experts import kernels
+
+    calls: list[tuple] = []
+    real = kernels.decide_state
+
+    def record(*args):
+        calls.append(tuple(numba.typeof(a) for a in args))
+        return real(*args)
+
+    monkeypatch.setattr(kernels, "decide_state", record)
+    pol = make_policy(expert)
+    pol.reset(scene_from_spec(spec), 13.0)
+    assert len(calls) == 1
+    st = VehicleState(0, (1.0, 0.0, -3.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for t_s in (0, 0.5, 7.25):  # an int time too
+        pol.act(Observation(t_s, t_s, st, 13.0, 60, 3))
+    assert len(calls) >= 4 and all(c == calls[0] for c in calls[1:])
+
+
 def test_that_the_coinciding_sps_waypoints_are_the_four_straight_ones():
     sps = make_policy("sps")
     sps.reset(scene_from_spec("static:2000017"), 13.0)
