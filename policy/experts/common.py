@@ -724,11 +724,24 @@ class CandidateExpert:
 
     @property
     def last(self) -> Evaluation | None:
-        """The last decision (tests, plots, debugging); built on first access after a compiled one."""
+        """The last decision (tests, plots, debugging). A compiled decision leaves its results in
+        the expert's buffers; the Evaluation (with copies of them) is built when first read."""
         if self._last_raw is not None:
-            wp, pieces, clear, score, i, margin, k, h = self._last_raw[:8]
-            self._last, self._last_raw = Evaluation(wp, clear, score, i, margin, k, pieces, h), None
+            p, i, margin, k, h = self._last_raw
+            pieces, clear, score = self._bufs
+            self._last = Evaluation(self._wp_off + np.array(p), clear.copy(), score.copy(), i, margin, k, pieces.copy(), h)
+            self._last_raw = None
         return self._last
+
+    @property
+    def prev_dir(self) -> np.ndarray:
+        """Unit direction of the last decision (continuity_direction). Compiled decisions update
+        this array in place; setting it stores a copy of the value given."""
+        return self._prev
+
+    @prev_dir.setter
+    def prev_dir(self, value) -> None:
+        self._prev = np.array(value, dtype=np.float64).reshape(3)
 
     @last.setter
     def last(self, ev: Evaluation | None) -> None:
@@ -748,9 +761,11 @@ class CandidateExpert:
         now. That takes 0.2-0.4 s on this machine, once per process and signature; without this
         the flight's first decision would, stalling the control loop and the planning time."""
         m = self.model
+        J = self.feas.path_samples
         kernels.decide_state(0.0, 0.0, -1.0, 0.0, 0.0, 0.0, np.array([[5.0, 0.0, 0.0]]), np.zeros(1, dtype=np.int64), 1.0,
-                             0.0, 0.0, 1.0, COURSE_AXIS, self._prm, self.prev_dir, self.feas.path_samples,
-                             m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr)
+                             0.0, 0.0, 1.0, COURSE_AXIS, self._prm, np.zeros(3), J,
+                             m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr,
+                             np.empty((1, J)), np.empty(1), np.empty(1))
 
     def _act_state(self, obs: Observation, speed: float) -> tuple[float, float, float, float]:
         """One decision in one compiled call, at the commanded ``speed``: the unit direction to
@@ -760,22 +775,26 @@ class CandidateExpert:
         m, st = self.model, obs.state
         if self._wp_axes is not COURSE_FRAME:
             self._wp_axes, self._wp_off = COURSE_FRAME, self.waypoint_offsets(COURSE_FRAME)
+            C, J = len(self._wp_off), self.feas.path_samples
+            self._bufs = (np.empty((C, J)), np.empty(C), np.empty(C))  # pieces, clearances, scores
         if self._first is None:
             self._first = np.arange(len(self._wp_off))
         if obs.t_s < 0 and len(m.dr):
             raise ValueError(f"dynamic obstacles are predicted from t = 0 on, asked for t = {obs.t_s} s")
         (px, py, pz), (vx, vy, vz) = st.pos_ned_m, st.vel_ned_m_s
+        px, py, pz = float(px), float(py), float(pz)
         speed = max(speed, self.feas_speed_floor())
+        pieces, clear, score = self._bufs
         while True:
-            r = kernels.decide_state(
-                float(px), float(py), float(pz), float(vx), float(vy), float(vz), self._wp_off, self._first, speed,
-                float(obs.t_s), float(obs.goal_x_m), float(obs.hold_alt_m), COURSE_AXIS, self._prm, self.prev_dir, self.feas.path_samples,
-                m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr)
-            if r[4] >= 0:
+            i, margin, k, h, rows, ux, uy, uz = kernels.decide_state(
+                px, py, pz, float(vx), float(vy), float(vz), self._wp_off, self._first, speed, float(obs.t_s),
+                float(obs.goal_x_m), float(obs.hold_alt_m), COURSE_AXIS, self._prm, self._prev, self.feas.path_samples,
+                m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr, pieces, clear, score)
+            if i >= 0:
                 break
-            m.ensure_lattice(r[8])  # the paths reach past the dynamic-obstacle lattice
-        self._last_raw, self.prev_dir = r, r[12]
-        return r[9], r[10], r[11], (r[2][r[4]] if self.feas.trapped_speed_factor < 1.0 else math.inf)
+            m.ensure_lattice(rows)  # the paths reach past the dynamic-obstacle lattice
+        self._last_raw = ((px, py, pz), i, margin, k, h)
+        return ux, uy, uz, (clear[i] if self.feas.trapped_speed_factor < 1.0 else math.inf)
 
     def _act_general(self, obs: Observation) -> tuple[float, float, float, float]:
         p = np.array(obs.state.pos_ned_m, dtype=np.float64)

@@ -435,13 +435,17 @@ def decide_state(px: float, py: float, pz: float, vx: float, vy: float, vz: floa
                  speed: float, t_s: float, goal_x: float, course_alt: float, axis: np.ndarray, prm: np.ndarray,
                  prev: np.ndarray, J: int, sx: np.ndarray, sc: np.ndarray, sr: np.ndarray, sr_max: float,
                  cx: np.ndarray, cxy: np.ndarray, cr: np.ndarray, ch: np.ndarray, cr_max: float, bounds: np.ndarray,
-                 lat: np.ndarray, dr: np.ndarray):
+                 lat: np.ndarray, dr: np.ndarray, pieces_out: np.ndarray, clear_out: np.ndarray,
+                 score_out: np.ndarray) -> tuple[int, float, int, int, int, float, float, float]:
     """:func:`decide` for the waypoints ``p + off`` (offsets (C, 3)) from the state given as
-    scalars, the whole of CandidateExpert.act's arithmetic in one call (the Python around a
-    call runs with cold caches between simulator steps, so every numpy call there costs
-    microseconds). Returns (waypoints, then decide's eight values, then the unit direction to
-    the chosen waypoint as ux, uy, uz and as a new array (3,), the next decision's d_prev;
-    zeros when no decision was made, index < 0)."""
+    scalars: the whole of CandidateExpert.act's arithmetic in one call, returning scalars only
+    (the Python around a call runs with cold caches between simulator steps, so every numpy
+    call or array handed back there costs microseconds). Writes the piece clearances, path
+    clearances and scores into the caller's ``pieces_out`` (C, J), ``clear_out``, ``score_out``
+    (C,) and, when a decision was made, the unit direction to the chosen waypoint into ``prev``
+    (the next decision's d_prev). Returns decide's index, margin, relaxation steps, horizon
+    pieces and lattice rows needed, then that direction (ux, uy, uz); zeros and index −1 when
+    the lattice is too short (nothing written)."""
     p = np.empty(3)
     p[0], p[1], p[2] = px, py, pz
     v0 = np.empty(3)
@@ -450,10 +454,13 @@ def decide_state(px: float, py: float, pz: float, vx: float, vy: float, vz: floa
     pieces, clear, score, i, margin, k, h, rows = decide(p, v0, wp, first, speed, t_s, goal_x, course_alt, axis, prm,
                                                          prev, J, sx, sc, sr, sr_max, cx, cxy, cr, ch, cr_max, bounds,
                                                          lat, dr)
-    u = np.zeros(3)
-    if i >= 0:
-        dx, dy, dz = wp[i, 0] - px, wp[i, 1] - py, wp[i, 2] - pz
-        n = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
-        u[0], u[1], u[2] = dx / n, dy / n, dz / n
-    return wp, pieces, clear, score, i, margin, k, h, rows, u[0], u[1], u[2], u
-
+    if i < 0:
+        return i, margin, k, h, rows, 0.0, 0.0, 0.0
+    pieces_out[:, :] = pieces
+    clear_out[:] = clear
+    score_out[:] = score
+    dx, dy, dz = wp[i, 0] - px, wp[i, 1] - py, wp[i, 2] - pz
+    n = max(math.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+    ux, uy, uz = dx / n, dy / n, dz / n
+    prev[0], prev[1], prev[2] = ux, uy, uz
+    return i, margin, k, h, rows, ux, uy, uz
