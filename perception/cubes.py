@@ -56,8 +56,8 @@ class CubeMemory:
         found = old[pos] == keys if len(old) else np.zeros(len(keys), bool)
         seen[pos[found]] = t_s
         keep = seen >= t_s - self.memory_s - 1e-9
-        merged = np.concatenate([old[keep], keys[~found]])
-        order = np.argsort(merged, kind="stable")
-        self.keys = merged[order]
-        self.seen_s = np.concatenate([seen[keep], np.full(int(np.count_nonzero(~found)), t_s)])[order]
+        kept, new = old[keep], keys[~found]
+        at = np.searchsorted(kept, new)  # both sorted and disjoint: one linear merge
+        self.keys = np.insert(kept, at, new)
+        self.seen_s = np.insert(seen[keep], at, t_s)
         return self.keys

@@ -255,7 +255,10 @@ class ObstacleModel:
         """A model whose only obstacles are spheres of ``radius_m`` at ``centers_ned_m`` (N, 3): no
         trunks, no moving spheres, this model's scene kind and course bounds
         (policy.experts.visible, ``view="depth"``)."""
-        view = self.subset(np.zeros(len(self.sr), bool), np.zeros(len(self.cr), bool), np.zeros(len(self.dr), bool))
+        view = copy.copy(self)  # as subset() with every mask empty, without indexing the full arrays
+        view.cxy, view.cr, view.ch, view.cx, view.dr = np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
+        view._parent, view._dyn_mask = self, np.zeros(len(self.dr), bool)
+        view._lat = np.zeros((len(self._lat), 0, 3))
         c = np.asarray(centers_ned_m, dtype=np.float64).reshape(-1, 3)
         if np.any(c[1:, 0] < c[:-1, 0]):  # the kernels' broad phase needs them by x; cube centres come so
             c = c[np.argsort(c[:, 0], kind="stable")]

@@ -222,3 +222,23 @@ def test_that_strided_rays_are_the_full_rays_of_every_strided_pixel():
     cam = CameraConfig()
     full = cam.rays_cam().reshape(3, cam.height_px, cam.width_px)
     np.testing.assert_array_equal(cam.rays_cam(3), full[:, ::3, ::3].reshape(3, -1))
+
+
+def test_that_cube_memory_keeps_each_cube_with_its_last_sighting_for_memory_s():
+    """CubeMemory.add against a dict of key -> last time seen: after every frame the keys are
+    the sorted union of those seen within memory_s, each with its latest time, and a cube not
+    seen again is forgotten once memory_s has passed (frames 0.1 s apart, seeded keys)."""
+    from perception.cubes import CubeMemory
+
+    rng = np.random.default_rng(3)
+    mem, ref = CubeMemory(0.35), {}
+    for k in range(40):
+        t = 0.1 * k
+        keys = np.unique(rng.integers(0, 200, rng.integers(0, 30)))
+        for key in keys.tolist():
+            ref[key] = t
+        ref = {key: s for key, s in ref.items() if s >= t - 0.35 - 1e-9}
+        out = mem.add(t, keys)
+        np.testing.assert_array_equal(out, sorted(ref))
+        np.testing.assert_array_equal(mem.seen_s, [ref[key] for key in sorted(ref)])
+    assert CubeMemory(0.0).add(1.0, np.array([3, 5])).tolist() == [3, 5]  # no memory: the frame's own
