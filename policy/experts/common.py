@@ -256,7 +256,8 @@ class ObstacleModel:
         trunks, no moving spheres, this model's scene kind and course bounds
         (policy.experts.visible, ``view="depth"``)."""
         view = copy.copy(self)  # as subset() with every mask empty, without indexing the full arrays
-        view.cxy, view.cr, view.ch, view.cx, view.dr = np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
+        view.cxy = np.zeros((0, 2))
+        view.cr, view.ch, view.cx, view.dr = np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
         view._parent, view._dyn_mask = self, np.zeros(len(self.dr), bool)
         view._lat = np.zeros((len(self._lat), 0, 3))
         c = np.asarray(centers_ned_m, dtype=np.float64).reshape(-1, 3)
@@ -732,9 +733,14 @@ class CandidateExpert:
         if self._last_raw is not None:
             p, i, margin, k, h = self._last_raw
             pieces, clear, score = self._bufs
-            self._last = Evaluation(self._wp_off + np.array(p), clear.copy(), score.copy(), i, margin, k, pieces.copy(), h)
+            self._last = Evaluation(self._wp_off + np.array(p), clear.copy(), score.copy(), i, margin, k,
+                                    pieces.copy(), h)
             self._last_raw = None
         return self._last
+
+    @last.setter
+    def last(self, ev: Evaluation | None) -> None:
+        self._last, self._last_raw = ev, None
 
     @property
     def prev_dir(self) -> np.ndarray:
@@ -745,10 +751,6 @@ class CandidateExpert:
     @prev_dir.setter
     def prev_dir(self, value) -> None:
         self._prev = np.array(value, dtype=np.float64).reshape(3)
-
-    @last.setter
-    def last(self, ev: Evaluation | None) -> None:
-        self._last, self._last_raw = ev, None
 
     def _compiled_act(self) -> bool:
         """Whether :meth:`act` can decide in one compiled call (:func:`kernels.decide_state`): the
@@ -761,8 +763,9 @@ class CandidateExpert:
         """One :func:`kernels.decide_state` call on a trivial problem (one waypoint 5 m ahead, at
         t = 0) with this expert's own scene arrays and settings, so with the argument types of
         :meth:`_act_state`: numba loads the compiled code from its disk cache (or compiles it)
-        now. That takes 0.2-0.4 s on this machine, once per process and signature; without this
-        the flight's first decision would, stalling the control loop and the planning time."""
+        now. That takes 0.2-0.4 s on this machine, once per process and signature, and would
+        otherwise fall on the flight's first decision: a stalled control loop, and a planning
+        time that counts the load."""
         m = self.model
         J = self.feas.path_samples
         kernels.decide_state(0.0, 0.0, -1.0, 0.0, 0.0, 0.0, np.array([[5.0, 0.0, 0.0]]), np.zeros(1, dtype=np.int64), 1.0,
@@ -772,9 +775,10 @@ class CandidateExpert:
 
     def _act_state(self, obs: Observation, speed: float) -> tuple[float, float, float, float]:
         """One decision in one compiled call, at the commanded ``speed``: the unit direction to
-        the chosen waypoint and its clearance. Same arithmetic as :meth:`_evaluate` then :meth:`select` (tested); the Python
-        here is kept to a few attribute reads, since between simulator steps it runs with cold
-        caches and each numpy call would cost microseconds of the planning time."""
+        the chosen waypoint and its clearance. The same arithmetic as :meth:`_evaluate` then
+        :meth:`select` (tested). The Python here is kept to a few attribute reads: between
+        simulator steps it runs with cold caches, and each numpy call would add microseconds
+        to the planning time."""
         m, st = self.model, obs.state
         if self._wp_axes is not COURSE_FRAME:
             self._wp_axes, self._wp_off = COURSE_FRAME, self.waypoint_offsets(COURSE_FRAME)
@@ -792,7 +796,8 @@ class CandidateExpert:
             i, margin, k, h, rows, ux, uy, uz = kernels.decide_state(
                 px, py, pz, float(vx), float(vy), float(vz), self._wp_off, self._first, speed, float(obs.t_s),
                 float(obs.goal_x_m), float(obs.hold_alt_m), COURSE_AXIS, self._prm, self._prev, self.feas.path_samples,
-                m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr, pieces, clear, score)
+                m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr,
+                pieces, clear, score)
             if i >= 0:
                 break
             m.ensure_lattice(rows)  # the paths reach past the dynamic-obstacle lattice

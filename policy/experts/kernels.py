@@ -9,6 +9,10 @@ caller's broad phase (:func:`dynamic_near`) kept. Each *lowers* ``out`` in place
 chain into one array. :func:`decide` is a whole planning decision in one call (paths, clearance,
 score, margin and horizon relaxation), so the fixed per-decision cost of the Python around it is
 a few microseconds, not a hundred: the experts' planning time scales with their candidates.
+:func:`decide_state` wraps it for CandidateExpert.act: the state as scalars in, scalars out,
+results into the expert's buffers (session 20: in the closed loop the Python around a decision
+runs with caches the simulator has just flushed, and each numpy call or returned array there
+cost microseconds; policy/experts/README.md, "Planning time, session 20").
 """
 from __future__ import annotations
 

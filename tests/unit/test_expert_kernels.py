@@ -211,10 +211,13 @@ def test_that_the_one_call_decision_chooses_as_the_python_selection_does(spec, e
     assert relaxed >= 3  # the draw reaches the relaxation branches
 
 
+_TRAPPED = dict(trapped_speed_factor=0.5, trapped_margin_m=0.3)
+
+
 @pytest.mark.parametrize("spec, expert, kw", [("static:2000017", "sps", {}), ("mixed:2000018", "sps", {}),
                                               ("mixed:2000018", "grid", {}), ("forest:2000019", "sps", {}),
                                               ("mixed:2000018", "sps", dict(preset="student_xy")),
-                                              ("static:2000017", "sps", dict(trapped_speed_factor=0.5, trapped_margin_m=0.3))])
+                                              ("static:2000017", "sps", _TRAPPED)])
 def test_that_the_one_call_act_flies_the_same_command_as_the_step_by_step_one(spec, expert, kw):
     """CandidateExpert.act decides in one compiled call (kernels.decide_state: waypoints, check,
     choice and direction) where it can; the step-by-step path (waypoints in numpy, _evaluate,
@@ -238,7 +241,8 @@ def test_that_the_one_call_act_flies_the_same_command_as_the_step_by_step_one(sp
         np.testing.assert_array_equal(np.array(a.vel_ned_m_s), np.array(b.vel_ned_m_s))
         assert a.hold_alt_m == b.hold_alt_m or (math.isnan(a.hold_alt_m) and math.isnan(b.hold_alt_m))
         ea, eb = one.last, steps.last
-        assert (ea.index, ea.relax_steps, ea.horizon_pieces, ea.margin_m) == (eb.index, eb.relax_steps, eb.horizon_pieces, eb.margin_m)
+        fields = ("index", "relax_steps", "horizon_pieces", "margin_m")
+        assert [getattr(ea, f) for f in fields] == [getattr(eb, f) for f in fields]
         for f in ("waypoints_ned_m", "clearance_m", "score", "piece_clearance_m"):
             np.testing.assert_array_equal(getattr(ea, f), getattr(eb, f))
         np.testing.assert_array_equal(one.prev_dir, steps.prev_dir)
