@@ -88,6 +88,45 @@ def test_that_training_with_late_weighted_draws_and_a_cosine_schedule_records_bo
     assert lr_end == pytest.approx([lr_at_step(cfg, 1, 4), 3e-5], rel=1e-9)
 
 
+def test_that_a_run_stopped_after_an_epoch_resumes_on_the_same_cosine_curve(pipeline, tmp_path, monkeypatch):
+    """lr_at_step takes the global step, so a run stopped after its first epoch and resumed
+    (train(..., resume=True)) must set the same learning rates as one that ran straight through:
+    the same lr_end per epoch, on the analytic curve, and the same weights at the end (same
+    seed, RNG states restored from the checkpoint)."""
+    import torch
+
+    import policy.train as train_mod
+
+    root, *_ = pipeline
+    kw = dict(dataset_dir=root / "data", model=StudentConfig(image_size_px=SIZE, state_inputs="speed_alt_y", head="bins"),
+              epochs=3, batch_size=16, max_steps_per_epoch=2, val_fraction=0.5, num_threads=2, lr_min=3e-5)
+    straight = TrainConfig(out_dir=tmp_path / "straight", **kw)
+    train(straight, progress=False)
+    stopped = TrainConfig(out_dir=tmp_path / "stopped", **kw)
+    plot = train_mod._plot
+
+    def stop_after_first_epoch(*a):  # called after the epoch's checkpoint is written
+        plot(*a)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_mod, "_plot", stop_after_first_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        train(stopped, progress=False)
+    monkeypatch.setattr(train_mod, "_plot", plot)
+    assert len(pd.read_csv(tmp_path / "stopped" / "metrics.csv")) == 1
+    train(stopped, resume=True, progress=False)
+    a = pd.read_csv(tmp_path / "straight" / "metrics.csv")
+    b = pd.read_csv(tmp_path / "stopped" / "metrics.csv")
+    assert b["epoch"].tolist() == [1, 2, 3]
+    np.testing.assert_array_equal(b["lr_end"].to_numpy(), a["lr_end"].to_numpy())
+    assert b["lr_end"].tolist() == pytest.approx([lr_at_step(straight, 1, 6), lr_at_step(straight, 3, 6), 3e-5], rel=1e-12)
+    np.testing.assert_allclose(b["train_loss"].to_numpy(), a["train_loss"].to_numpy(), rtol=1e-5)
+    wa = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)["model"]
+    wb = torch.load(tmp_path / "stopped" / "checkpoint.pt", weights_only=False)["model"]
+    for name in wa:
+        torch.testing.assert_close(wb[name], wa[name], rtol=1e-5, atol=1e-6)
+
+
 def test_that_onnxruntime_matches_torch_on_random_and_recorded_inputs(pipeline):
     root, _, _, model, onnx_path = pipeline
     rng = np.random.default_rng(0)
