@@ -255,11 +255,7 @@ class ObstacleModel:
         """A model whose only obstacles are spheres of ``radius_m`` at ``centers_ned_m`` (N, 3): no
         trunks, no moving spheres, this model's scene kind and course bounds
         (policy.experts.visible, ``view="depth"``)."""
-        view = copy.copy(self)  # as subset() with every mask empty, without indexing the full arrays
-        view.cxy = np.zeros((0, 2))
-        view.cr, view.ch, view.cx, view.dr = np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
-        view._parent, view._dyn_mask = self, np.zeros(len(self.dr), bool)
-        view._lat = np.zeros((len(self._lat), 0, 3))
+        view = self.subset(np.zeros(len(self.sr), bool), np.zeros(len(self.cr), bool), np.zeros(len(self.dr), bool))
         c = np.asarray(centers_ned_m, dtype=np.float64).reshape(-1, 3)
         if np.any(c[1:, 0] < c[:-1, 0]):  # the kernels' broad phase needs them by x; cube centres come so
             c = c[np.argsort(c[:, 0], kind="stable")]
@@ -267,6 +263,12 @@ class ObstacleModel:
         view.sc, view.sx = c, np.ascontiguousarray(c[:, 0])
         view.sr, view.sr_max = np.full(len(c), float(radius_m)), float(radius_m)
         return view
+
+    def kernel_args(self) -> tuple:
+        """The obstacle arguments of :func:`kernels.decide` and :func:`kernels.decide_state`, in
+        their order (the lattice as it is now: read again after :meth:`ensure_lattice`)."""
+        return (self.sx, self.sc, self.sr, self.sr_max, self.cx, self.cxy, self.cr, self.ch, self.cr_max, self._bounds,
+                self._lat, self.dr)
 
     # ------------------------------------------------------------------ dynamic prediction
     def ensure_lattice(self, rows: int) -> np.ndarray:
@@ -590,6 +592,7 @@ class CandidateExpert:
         self._last: Evaluation | None = None
         self._last_raw: tuple | None = None  # kernels.decide_state's result, until ``last`` is read
         self._state_path = False  # act through kernels.decide_state (set by reset)
+        self._bufs: tuple | None = None
         self._wp_axes: tuple | None = None
         self.prev_dir = np.zeros(3)
 
@@ -610,9 +613,14 @@ class CandidateExpert:
     def waypoints(self, p: np.ndarray, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
         """The candidate waypoints (C, 3) from position ``p``; the offsets are kept while the
         sampling frame is the same object (on the course axis: the whole flight)."""
+        return p + self._offsets(axes)
+
+    def _offsets(self, axes: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        """:meth:`waypoint_offsets` for ``axes``, cached while the frame is the same object (on the
+        course axis: the whole flight)."""
         if axes is not self._wp_axes:
             self._wp_axes, self._wp_off = axes, self.waypoint_offsets(axes)
-        return p + self._wp_off
+        return self._wp_off
 
     def reset(self, scene: Any, v_set_m_s: float) -> None:
         if not v_set_m_s > 0:
@@ -623,6 +631,7 @@ class CandidateExpert:
         self._prm = decision_params(self.feas, self.score_cfg, self.model.course is not None)
         self._first: np.ndarray | None = None  # subclasses: self.coinciding() once their waypoints are set
         self._wp_axes: tuple | None = None  # the frame the cached waypoint offsets are for
+        self._bufs: tuple | None = None  # _act_state's output buffers, for this flight's candidates
         self.prev_dir = np.zeros(3)  # unit direction of the last decision (continuity_direction)
         self._state_path = self._compiled_act()
         if self._state_path:
@@ -697,8 +706,7 @@ class CandidateExpert:
         while True:
             pieces, clear, score, i, margin, k, h, rows = kernels.decide(
                 p, v0, wp, first, speed, obs.t_s, obs.goal_x_m, obs.hold_alt_m, axis, self._prm, prev,
-                self.feas.path_samples,
-                m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr)
+                self.feas.path_samples, *m.kernel_args())
             if i >= 0:
                 return Evaluation(wp, clear, score, i, margin, k, pieces, h)
             m.ensure_lattice(rows)  # the paths reach past the dynamic-obstacle lattice
@@ -769,8 +777,7 @@ class CandidateExpert:
         m = self.model
         J = self.feas.path_samples
         kernels.decide_state(0.0, 0.0, -1.0, 0.0, 0.0, 0.0, np.array([[5.0, 0.0, 0.0]]), np.zeros(1, dtype=np.int64), 1.0,
-                             0.0, 0.0, 1.0, COURSE_AXIS, self._prm, np.zeros(3), J,
-                             m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr,
+                             0.0, 0.0, 1.0, COURSE_AXIS, self._prm, np.zeros(3), J, *m.kernel_args(),
                              np.empty((1, J)), np.empty(1), np.empty(1))
 
     def _act_state(self, obs: Observation, speed: float) -> tuple[float, float, float, float]:
@@ -780,12 +787,12 @@ class CandidateExpert:
         simulator steps it runs with cold caches, and each numpy call would add microseconds
         to the planning time."""
         m, st = self.model, obs.state
-        if self._wp_axes is not COURSE_FRAME:
-            self._wp_axes, self._wp_off = COURSE_FRAME, self.waypoint_offsets(COURSE_FRAME)
-            C, J = len(self._wp_off), self.feas.path_samples
-            self._bufs = (np.empty((C, J)), np.empty(C), np.empty(C))  # pieces, clearances, scores
+        off = self._offsets(COURSE_FRAME)
+        if self._bufs is None:  # piece clearances, clearances, scores: kernels.decide_state's outputs
+            C, J = len(off), self.feas.path_samples
+            self._bufs = (np.empty((C, J)), np.empty(C), np.empty(C))
         if self._first is None:
-            self._first = np.arange(len(self._wp_off))
+            self._first = np.arange(len(off))
         if obs.t_s < 0 and len(m.dr):
             raise ValueError(f"dynamic obstacles are predicted from t = 0 on, asked for t = {obs.t_s} s")
         (px, py, pz), (vx, vy, vz) = st.pos_ned_m, st.vel_ned_m_s
@@ -794,10 +801,9 @@ class CandidateExpert:
         pieces, clear, score = self._bufs
         while True:
             i, margin, k, h, rows, ux, uy, uz = kernels.decide_state(
-                px, py, pz, float(vx), float(vy), float(vz), self._wp_off, self._first, speed, float(obs.t_s),
+                px, py, pz, float(vx), float(vy), float(vz), off, self._first, speed, float(obs.t_s),
                 float(obs.goal_x_m), float(obs.hold_alt_m), COURSE_AXIS, self._prm, self._prev, self.feas.path_samples,
-                m.sx, m.sc, m.sr, m.sr_max, m.cx, m.cxy, m.cr, m.ch, m.cr_max, m._bounds, m._lat, m.dr,
-                pieces, clear, score)
+                *m.kernel_args(), pieces, clear, score)
             if i >= 0:
                 break
             m.ensure_lattice(rows)  # the paths reach past the dynamic-obstacle lattice

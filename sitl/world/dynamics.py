@@ -38,10 +38,13 @@ def fold_into_box(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return lo + span - np.abs(y - span)
 
 
-def fold_time(t_s: float, horizon_s: float) -> float:
-    """Ping-pong time over ``[0, horizon_s]``: 0 → H → 0 → H ... (continuous, period 2H)."""
-    y = float(np.mod(t_s, 2.0 * horizon_s))
-    return horizon_s - abs(y - horizon_s)
+def fold_time(t_s: float | np.ndarray, horizon_s: float) -> float | np.ndarray:
+    """Ping-pong time over ``[0, horizon_s]``: 0 → H → 0 → H ... (continuous, period 2H);
+    element by element for an array of times."""
+    if np.ndim(t_s) == 0:
+        y = float(np.mod(t_s, 2.0 * horizon_s))
+        return horizon_s - abs(y - horizon_s)
+    return horizon_s - np.abs(np.mod(t_s, 2.0 * horizon_s) - horizon_s)
 
 
 def knot_states(
@@ -78,8 +81,8 @@ def random_acceleration_centers(
     for an array of times (T,), the centres (T, N, 3) at each, bit-identical to asking one by one."""
     n_knots = acc_ned_m_s2.shape[1]
     horizon_s = n_knots * knot_dt_s
-    if np.ndim(t_s) == 0:
-        if knot_p.shape[0] == 0:
+    if np.ndim(t_s) == 0:  # the simulator's collision check asks one time at a time: kept free of the array path's
+        if knot_p.shape[0] == 0:  # fancy indexing (9 µs a call on this machine)
             return np.zeros((0, 3))
         tf = fold_time(t_s, horizon_s)
         k = min(int(tf // knot_dt_s), n_knots - 1)
@@ -88,7 +91,7 @@ def random_acceleration_centers(
         p = knot_p[:, k] + knot_v[:, k] * tau + 0.5 * a * tau * tau
         return fold_into_box(p, box_min_ned_m, box_max_ned_m)
     t = np.asarray(t_s, dtype=np.float64).reshape(-1)
-    tf = horizon_s - np.abs(np.mod(t, 2.0 * horizon_s) - horizon_s)  # fold_time, element by element
+    tf = fold_time(t, horizon_s)
     k = np.minimum((tf // knot_dt_s).astype(np.int64), n_knots - 1)
     tau = (tf - k * knot_dt_s)[:, None, None]
     a = acc_ned_m_s2[:, k].transpose(1, 0, 2)  # (T, N, 3)

@@ -88,9 +88,35 @@ def _one_ulp_apart(rng: np.random.Generator, n: int) -> np.ndarray:
 def test_that_paths_whose_times_differ_by_rounding_get_their_own_moving_sphere_centres(spec):
     """SPS's waypoint distances |p + offset − p| differ in the last bit, so its paths' sample
     times fall into a few groups that are equal only within each: kernels.dynamic_min groups
-    the candidates by their exact times and interpolates each sphere once per group. Alternating
-    lengths one ulp apart (and a third, distinct length) must each match the numpy reference."""
+    the candidates by their exact times and interpolates each sphere once per group. Lengths
+    alternating one ulp apart, with a third, distinct length interleaved, against the numpy
+    reference (an ulp moves a centre by ~1e-15 m, below the tolerance: the distinct length is
+    what a wrong grouping would show in; the next test isolates it)."""
     _compare_sphere_paths(spec, 12, _one_ulp_apart)
+
+
+def test_that_candidates_sharing_only_their_last_sample_time_do_not_share_sphere_centres():
+    """kernels.dynamic_min groups candidates by their sample times, sorted by the last one and
+    compared row by row. Two candidates on the same straight path with the same end time but
+    different times in between meet a fast sphere at different places: each must get what it
+    gets when checked alone."""
+    from policy.experts import kernels
+
+    K, J = 8, 4
+    lat = np.array([[[20.0, -6.0 + 3.0 * k, -3.0]] for k in range(K)])  # (K, 1, 3): crossing at 3 m per step
+    r = np.array([0.5])
+    xs = np.linspace(10.0, 30.0, J + 1)
+    path = np.stack([xs, np.zeros(J + 1), np.full(J + 1, -3.0)], axis=1)
+    pos = np.stack([path, path])
+    lattice_x = np.array([[0.0, 1.0, 2.0, 3.0, 4.0], [0.0, 0.5, 1.5, 3.5, 4.0]])
+    cmin, cmax = lat.min(axis=0), lat.max(axis=0)
+    both = np.full((2, J), 99.0)
+    kernels.dynamic_min(pos, lattice_x, lat, r, np.array([0]), both, cmin, cmax, 1e3)
+    for c in range(2):
+        alone = np.full((1, J), 99.0)
+        kernels.dynamic_min(pos[c:c + 1], lattice_x[c:c + 1], lat, r, np.array([0]), alone, cmin, cmax, 1e3)
+        np.testing.assert_array_equal(both[c], alone[0])
+    assert np.abs(both[0] - both[1]).max() > 0.5  # the two timings really meet the sphere differently
 
 
 def test_that_a_candidate_beyond_pad_plus_radius_of_a_moving_spheres_swept_box_skips_it():
@@ -276,6 +302,22 @@ def test_that_reset_loads_the_compiled_decision_with_the_types_act_calls_it_with
     for t_s in (0, 0.5, 7.25):  # an int time too
         pol.act(Observation(t_s, t_s, st, 13.0, 60, 3))
     assert len(calls) >= 4 and all(c == calls[0] for c in calls[1:])
+
+
+def test_that_asking_for_the_waypoints_before_the_first_decision_changes_nothing():
+    """waypoints() and the compiled act share one cache of the waypoint offsets; the act's
+    output buffers are sized on their own, so a caller that asks for the waypoints first (a
+    plot, a debugger) gets the same first command as one that does not, and the same waypoints."""
+    from policy.experts.common import COURSE_FRAME
+
+    scene = scene_from_spec("static:2000017")
+    asked, plain = make_policy("sps"), make_policy("sps")
+    for p in (asked, plain):
+        p.reset(scene, 13.0)
+    wp = asked.waypoints(np.array([10.0, 0.0, -3.0]), COURSE_FRAME)
+    obs = _obs(13.0)
+    np.testing.assert_array_equal(np.array(asked.act(obs).vel_ned_m_s), np.array(plain.act(obs).vel_ned_m_s))
+    np.testing.assert_array_equal(asked.last.waypoints_ned_m, wp)  # _obs puts the vehicle at (10, 0, -3)
 
 
 def test_that_the_coinciding_sps_waypoints_are_the_four_straight_ones():
