@@ -320,12 +320,13 @@ def test_that_asking_for_the_waypoints_before_the_first_decision_changes_nothing
     np.testing.assert_array_equal(asked.last.waypoints_ned_m, wp)  # _obs puts the vehicle at (10, 0, -3)
 
 
-def test_that_the_coinciding_sps_waypoints_are_the_four_straight_ones():
-    sps = make_policy("sps")
+@pytest.mark.parametrize("kw, n, per", [({}, 8, 4), ({"preset": "paper"}, 4, 8)], ids=["default", "paper"])
+def test_that_the_coinciding_sps_waypoints_are_the_straight_ones(kw, n, per):
+    sps = make_policy("sps", **kw)
     sps.reset(scene_from_spec("static:2000017"), 13.0)
     first = sps.coinciding()
-    assert len(first) == 32 and np.count_nonzero(first != np.arange(32)) == 3
-    assert set(first[[0, 8, 16, 24]]) == {0}  # φ = 0 of each direction is the straight waypoint
+    assert len(first) == n * per and np.count_nonzero(first != np.arange(n * per)) == n - 1
+    assert set(first[::per]) == {0}  # φ = 0 of each direction is the straight waypoint
 
 
 def test_that_the_acceleration_limited_response_predicts_a_hard_turn_of_the_sitl():

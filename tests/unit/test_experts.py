@@ -8,7 +8,7 @@ import pytest
 
 from policy.experts import GridExpert, SpsConfig, SpsExpert, make_policy
 from policy.experts.common import FeasibilityConfig, relax_and_select, relax_horizon_and_select
-from policy.experts.sps import PHI_MAX_DEFAULT, PHI_MAX_PAPER, SPS_PRESETS, THETAS_SPHERES, sps_angles, sps_waypoints
+from policy.experts.sps import PHI_MAX_DEFAULT, PHI_MAX_LEVEL_DEFAULT, PHI_MAX_PAPER, SPS_PRESETS, THETAS_SPHERES, sps_angles, sps_waypoints
 from policy.interface import Observation
 from policy.sweep import wilson_interval
 from sitl.msgs import VehicleState
@@ -29,7 +29,7 @@ def _scene(centers, radii) -> Scene:
 
 @pytest.mark.parametrize("phi_max", [PHI_MAX_PAPER, PHI_MAX_DEFAULT], ids=["paper", "default"])
 def test_that_the_32_sps_waypoints_lie_on_the_sphere_at_the_stated_angles(phi_max):
-    cfg = SpsConfig(phi_max_rad=phi_max)
+    cfg = SpsConfig(phi_max_rad=phi_max, n_directions=4, n_per_direction=8)  # the paper's sampling
     assert make_policy("sps", preset="paper").cfg.phi_max_rad == PHI_MAX_PAPER == math.pi / 15
     phi, theta = sps_angles(cfg, forest=False)
     assert len(phi) == 32
@@ -51,6 +51,30 @@ def test_that_the_32_sps_waypoints_lie_on_the_sphere_at_the_stated_angles(phi_ma
     assert np.allclose(sps_waypoints(np.array(POS), V_SET, phi_f, theta_f)[:, 2], POS[2])
 
 
+def test_that_the_default_spreads_the_32_waypoints_over_eight_directions_and_keeps_the_level_sampling():
+    """Sphere scenes: 8 directions θ = -π/2 + kπ/4 of 4 samples to 0.4 rad (25 distinct waypoints);
+    left/right only (the forest, directions="xy"): 8 samples to π/6, the default of sessions 3-20.
+    Every preset samples left/right with its own sphere-scene values, as the paper does."""
+    cfg = SpsConfig()
+    phi, theta = sps_angles(cfg, forest=False)
+    assert len(phi) == 32 and len({(round(a, 12), round(b, 12)) for a, b in zip(phi, theta) if a > 0}) == 8 * 3
+    np.testing.assert_allclose(np.unique(np.round(theta, 12)), np.round(-math.pi / 2 + np.arange(8) * math.pi / 4, 12))
+    for th in np.unique(theta):
+        np.testing.assert_allclose(phi[theta == th], np.linspace(0.0, 0.4, 4), atol=1e-15)
+    phi_f, theta_f = sps_angles(cfg, forest=True)
+    np.testing.assert_allclose(phi_f, np.tile(np.linspace(0.0, math.pi / 6, 8), 2), atol=1e-15)
+    np.testing.assert_array_equal(sps_angles(SpsConfig(directions="xy"), forest=False)[0], phi_f)
+    assert set(np.round(theta_f, 9)) == {0.0, round(math.pi, 9)}
+    for name in SPS_PRESETS:
+        p = make_policy("sps", preset=name).cfg
+        np.testing.assert_array_equal(sps_angles(p, forest=True)[0], np.tile(np.linspace(0.0, p.phi_max_rad, p.n_per_direction), 2))
+    own = make_policy("sps", level_n_per_direction=None, level_phi_max_rad=None).cfg
+    np.testing.assert_array_equal(sps_angles(own, forest=True)[0], np.tile(np.linspace(0.0, 0.4, 4), 2))
+    for bad in (dict(level_n_per_direction=0), dict(level_n_per_direction=2.0), dict(level_phi_max_rad=math.pi / 2)):
+        with pytest.raises(ValueError, match="level_n_per_direction"):
+            SpsConfig(**bad)
+
+
 def test_that_eight_principal_directions_add_the_diagonals_at_the_same_polar_angles():
     cfg = SPS_PRESETS["dense"]
     pol = make_policy("sps", preset="dense")
@@ -66,8 +90,9 @@ def test_that_eight_principal_directions_add_the_diagonals_at_the_same_polar_ang
     np.testing.assert_allclose(rel[diag, 1], rel[diag, 2], atol=1e-9)
     np.testing.assert_allclose(rel[diag, 1], V_SET * np.sin(np.linspace(0.0, 0.3, 12)) / math.sqrt(2), atol=1e-9)
     # four directions are the paper's, and the forest keeps left/right whatever n_directions is
-    assert sps_angles(SpsConfig(), False)[1][::8].tolist() == list(THETAS_SPHERES)  # the paper's, bit for bit
-    np.testing.assert_array_equal(np.unique(sps_angles(SpsConfig(), False)[1]), np.sort(THETAS_SPHERES))
+    four = SpsConfig(n_directions=4, n_per_direction=8)
+    assert sps_angles(four, False)[1][::8].tolist() == list(THETAS_SPHERES)  # the paper's, bit for bit
+    np.testing.assert_array_equal(np.unique(sps_angles(four, False)[1]), np.sort(THETAS_SPHERES))
     assert set(np.round(sps_angles(pol.cfg, forest=True)[1], 9)) == {0.0, round(math.pi, 9)}
     for bad in (2, 6, 8.0):
         with pytest.raises(ValueError, match="n_directions"):
@@ -85,7 +110,7 @@ def test_that_a_sphere_on_the_straight_path_blocks_the_straight_candidates_and_t
     ev = pol.last
     rel = ev.waypoints_ned_m - np.array(POS)
     straight = np.isclose(np.linalg.norm(rel[:, 1:], axis=1), 0.0)
-    assert straight.sum() == 4
+    assert straight.sum() == pol.cfg.n_directions == 8  # φ = 0 starts every direction
     margin = pol.feas.d_safety_m
     # the chord passes through the centre: clearance = -(radius + vehicle radius); the squared
     # distance (|c - a|² ~ 1e2 m² cancelling to 0) carries ~1e-13 m² of rounding: ~3e-7 m after sqrt
@@ -192,7 +217,9 @@ def test_that_the_registry_builds_policies_by_name_and_refuses_unknown_options()
     xy = make_policy("sps", preset="student_xy")
     assert (xy.cfg.directions, xy.cfg.phi_max_rad, xy.cfg.n_per_direction, xy.cfg.radius_time_s) == ("xy", 1.3, 12, 1.0)
     assert make_policy("sps", preset="paper", phi_max_rad=0.3).cfg.phi_max_rad == 0.3
-    assert make_policy("sps").cfg.phi_max_rad == PHI_MAX_DEFAULT == math.pi / 6
+    default = make_policy("sps").cfg
+    assert (default.phi_max_rad, default.n_directions, default.n_per_direction) == (PHI_MAX_DEFAULT, 8, 4) and PHI_MAX_DEFAULT == 0.4
+    assert (default.level_phi_max_rad, default.level_n_per_direction) == (PHI_MAX_LEVEL_DEFAULT, 8) and PHI_MAX_LEVEL_DEFAULT == math.pi / 6
     with pytest.raises(ValueError, match="preset"):
         make_policy("sps", preset="fast")
     with pytest.raises(ValueError, match="unknown policy"):
