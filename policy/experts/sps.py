@@ -11,15 +11,16 @@ centred on the vehicle, in spherical coordinates about the sampling axis (the co
 with φ ∈ [0, φ_max] in ``n_per_direction`` evenly spaced steps along each principal direction θ.
 The paper: n/2 = 8 steps along θ ∈ {-π/2, 0, π/2, π} for sphere scenes and θ ∈ {0, π} for the
 forest (32 and 16 waypoints), φ_max = π/15 (12°): ``preset="paper"``. Our default (session 21,
-measured in README.md, "Eight principal directions"): in sphere scenes the same 32 waypoints
-along the diagonals too (``n_directions`` = 8, θ = -π/2 + k π/4), 4 steps each to φ_max = 0.4 rad
-(23°); in the forest (and with ``directions="xy"``) θ ∈ {0, π} with 8 steps to π/6 (30°,
-``level_n_per_direction``, ``level_phi_max_rad``), the default of sessions 3-20. The paper's 12° cone caps the lateral
-dodge at v·sin 12° (1 m/s at 5 m/s), far too little for the dense DodgeDrone "medium" scenes
-checked against every obstacle, and four directions miss the gaps that lie between them.
-φ = 0 (straight ahead) is the first sample of every direction, so those waypoints are one (the
-default's 32 hold 25 distinct directions in sphere scenes, the paper's 29); φ ∈ [-φ_max, φ_max]
-of the paper is covered because θ and θ + π are mirror images. Feasibility, scoring and margin relaxation are shared with the grid baseline
+measured in README.md, "Eight principal directions"): in sphere scenes the same 32 waypoints along
+the diagonals too (``n_directions`` = 8, θ = -π/2 + k π/4), 4 steps each to φ_max = 0.4 rad (23°);
+in the forest (and with ``directions="xy"``) θ ∈ {0, π} with 8 steps to π/6 (30°,
+``level_n_per_direction``, ``level_phi_max_rad``), the default of sessions 3-20. The paper's 12°
+cone caps the lateral dodge at v·sin 12° (1 m/s at 5 m/s), far too little for the dense DodgeDrone
+"medium" scenes checked against every obstacle, and four directions miss the gaps that lie between
+them. φ = 0 (straight ahead) is the first sample of every direction, so those waypoints are one
+(the default's 32 hold 25 distinct directions in sphere scenes, the paper's 29); φ ∈ [-φ_max,
+φ_max] of the paper is covered because θ and θ + π are mirror images. Feasibility, scoring and
+margin relaxation are shared with the grid baseline
 (:mod:`policy.experts.common`). The command is ``v_set`` times the unit vector to the chosen
 waypoint; with ``directions="xy"`` (the student's xy-only output) the up/down directions are
 dropped and the course altitude is held instead.
@@ -85,9 +86,13 @@ class SpsConfig:
             raise ValueError(f"directions must be 'paper' or 'xy', got {self.directions!r}")
         if not isinstance(self.n_directions, int) or self.n_directions < 4 or self.n_directions % 4:
             raise ValueError(f"n_directions must be a multiple of 4 (up, down, left and right included), got {self.n_directions!r}")
-        for n, phi, what in ((self.n_per_direction, self.phi_max_rad, ""), (self.level_n_per_direction, self.level_phi_max_rad, "level_")):
-            if (n is not None and (not isinstance(n, int) or n < 1)) or (phi is not None and not 0 < phi < math.pi / 2):
-                raise ValueError(f"{what}n_per_direction must be an int >= 1 and {what}phi_max_rad in (0, π/2), got {n!r}, {phi!r}")
+        for n, phi, what, optional in ((self.n_per_direction, self.phi_max_rad, "", False),
+                                       (self.level_n_per_direction, self.level_phi_max_rad, "level_", True)):
+            bad_n = (n is None and not optional) or (n is not None and (not isinstance(n, int) or n < 1))
+            bad_phi = (phi is None and not optional) or (phi is not None and not 0 < phi < math.pi / 2)
+            if bad_n or bad_phi:
+                raise ValueError(f"{what}n_per_direction must be an int >= 1 and {what}phi_max_rad in (0, π/2)"
+                                 f"{' (or None)' if optional else ''}, got {n!r}, {phi!r}")
         if self.radius_m is not None and not self.radius_m > 0:
             raise ValueError(f"radius_m must be > 0, got {self.radius_m}")
         if not 0 < self.radius_time_s < math.inf:

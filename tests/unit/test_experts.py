@@ -73,6 +73,9 @@ def test_that_the_default_spreads_the_32_waypoints_over_eight_directions_and_kee
     for bad in (dict(level_n_per_direction=0), dict(level_n_per_direction=2.0), dict(level_phi_max_rad=math.pi / 2)):
         with pytest.raises(ValueError, match="level_n_per_direction"):
             SpsConfig(**bad)
+    for bad in (dict(n_per_direction=None), dict(phi_max_rad=None), dict(n_per_direction=4.0)):  # only the level pair may be None
+        with pytest.raises(ValueError, match="^n_per_direction"):
+            SpsConfig(**bad)
 
 
 def test_that_eight_principal_directions_add_the_diagonals_at_the_same_polar_angles():
