@@ -67,6 +67,8 @@ class FlightResult:
     mean_plan_time_s: float
     record: pd.DataFrame
     message: str = ""
+    max_acc_xy_m_s2: float = 0.0  # the largest horizontal part of the acceleration (norm of ax, ay)
+    max_acc_z_m_s2: float = 0.0  # the largest vertical part (|az|): where a flight's max_acc_m_s2 comes from
 
     def summary(self) -> dict[str, Any]:
         return {k: (v.value if isinstance(v, Outcome) else v) for k, v in self.__dict__.items() if k != "record"}
@@ -172,4 +174,6 @@ def fly(policy: Policy, scene: Any, cfg: FlightConfig, frame_source: Any = None)
         mean_plan_time_s=float(rec["plan_time_s"].mean()) if len(rec) else 0.0,
         record=rec,
         message=message,
+        max_acc_xy_m_s2=float(np.hypot(rec["ax_m_s2"], rec["ay_m_s2"]).max()) if len(rec) else 0.0,
+        max_acc_z_m_s2=float(rec["az_m_s2"].abs().max()) if len(rec) else 0.0,
     )

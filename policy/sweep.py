@@ -10,7 +10,8 @@ A truncated last line (killed mid-write) is ignored and that flight is flown aga
 
 Result fields: ``key, policy, policy_kw, scene, speed_m_s, seed`` plus ``FlightResult.summary()``
 (``outcome, nav_time_s, final_x_m, min_clearance_m, mean_acc_m_s2, max_acc_m_s2,
-mean_plan_time_s, message``) and ``sim_s`` (simulated seconds incl. take-off), ``wall_s``
+mean_plan_time_s, message, max_acc_xy_m_s2, max_acc_z_m_s2``; the acceleration is the
+vehicle's, sampled once per decision) and ``sim_s`` (simulated seconds incl. take-off), ``wall_s``
 (wall seconds of the flight in its worker), ``n_decisions``, ``record`` (Parquet path or null).
 """
 from __future__ import annotations

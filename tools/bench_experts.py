@@ -6,7 +6,8 @@ Scenes forest / static / mixed × speeds 5, 9, 13, 17 m/s, ``--flights`` test se
 (not in the paper, policy/experts/planned.py: the whole course planned once, then tracked)
 flies the same cells; ``--experts sps,grid`` leaves it out. Reports per cell: success rate with a 95 %
 Wilson interval, mean of the per-flight mean and max acceleration (every flight, crashed ones
-included, over its OFFBOARD part), mean planning time per decision. Writes ``experts.md`` and
+included, over its OFFBOARD part; in the 17 m/s static cell also the maxima of its horizontal and
+vertical parts), mean planning time per decision. Writes ``experts.md`` and
 PNG plots under ``--out``; results are appended to ``--out/results.jsonl`` as they arrive, so an
 interrupted run resumes. Last line of stdout: one JSON object (keys in the issue).
 
@@ -53,6 +54,8 @@ def aggregate(results: list[dict[str, Any]]) -> dict[tuple[str, str, float], dic
             n=n, success=k, rate=k / n if n else 0.0, lo=lo, hi=hi,
             acc_mean=sum(r.get("mean_acc_m_s2") or 0.0 for r in rs) / n,
             acc_max=sum(r.get("max_acc_m_s2") or 0.0 for r in rs) / n,
+            acc_max_xy=sum(r.get("max_acc_xy_m_s2") or 0.0 for r in rs) / n,  # results of before session 21: 0
+            acc_max_z=sum(r.get("max_acc_z_m_s2") or 0.0 for r in rs) / n,
             plan_s=sum((r.get("mean_plan_time_s") or 0.0) * r.get("n_decisions", 0) for r in rs) / max(nd, 1),
             decisions=nd, sim_s=sum(r.get("sim_s") or 0.0 for r in rs), wall_s=sum(r.get("wall_s") or 0.0 for r in rs),
             outcomes=dict(outcomes),
@@ -236,6 +239,9 @@ def main(argv: list[str] | None = None) -> int:
         "plan_speedup": plan("grid") / max(plan("sps"), 1e-12),
         "accel_max_ratio": cs["acc_max"] / cg["acc_max"] if cs and cg else None,
         "accel_mean_ratio": cs["acc_mean"] / cg["acc_mean"] if cs and cg else None,
+        # where the per-flight maxima come from: their horizontal and vertical parts (means over flights)
+        "accel_static_17_m_s2": {p: {k: round(c[f"acc_{k}"], 2) for k in ("mean", "max", "max_xy", "max_z")}
+                                 for p, c in (("sps", cs), ("grid", cg)) if c},
         "rtf_expert": rtf(PAPER_POLICIES),
         "rtf_sps": rtf(("sps",)),
         "rtf_grid": rtf(("grid",)),
@@ -251,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     files = [] if a.no_plots else plots(cells, scenes, speeds, a.out, results, policies)
     doc = [f"# Expert experiment: SPS vs 16×16 grid ({a.flights} test seeds per cell)", "", table, "", paper, "",
            "accel ratios = SPS / grid in the 17 m/s static cell (mean over flights of per-flight max / mean |a|); "
+           "accel_static_17_m_s2 = those means, with the per-flight maxima of the horizontal (ax, ay) and vertical (az) parts; "
            "plan_speedup = grid / SPS mean wall time per decision over all cells; rtf = simulated s per wall s per worker "
            "(rtf_expert: SPS and grid); plan = not in the paper: the whole course planned at the first decision "
            "(a beam search over a point mass, privileged, moving spheres included) and tracked (policy/experts/planned.py); "

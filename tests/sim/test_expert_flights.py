@@ -25,6 +25,12 @@ def test_that_sps_flies_an_empty_course_at_17_m_s_to_success():
     assert 60.0 / 17.0 < r.nav_time_s < 8.0
     cruise = r.record[r.record.x_m > 40.0]
     assert np.all(np.abs(cruise.vx_m_s - 17.0) < 1.5)
+    # nothing to dodge: the largest horizontal acceleration is the launch at the tilt limit,
+    # g tan(MPC_TILTMAX_AIR = 60°) = 17.0 m/s²; the vertical part (the pitch-up transient) is smaller
+    a_tilt = 9.80665 * math.tan(math.radians(60.0))
+    assert abs(r.max_acc_xy_m_s2 - a_tilt) < 0.1 * a_tilt
+    assert r.max_acc_z_m_s2 < 0.5 * r.max_acc_xy_m_s2
+    assert max(r.max_acc_xy_m_s2, r.max_acc_z_m_s2) <= r.max_acc_m_s2 <= math.hypot(r.max_acc_xy_m_s2, r.max_acc_z_m_s2)
 
 
 def test_that_sps_flies_a_seeded_static_scene_at_5_m_s_to_success():
