@@ -162,7 +162,8 @@ def fly(policy: Policy, scene: Any, cfg: FlightConfig, frame_source: Any = None)
             outcome = Outcome.TIMEOUT
             break
     rec = pd.DataFrame(rows, columns=list(RECORD_COLUMNS))
-    acc = np.linalg.norm(rec[["ax_m_s2", "ay_m_s2", "az_m_s2"]].to_numpy(), axis=1) if len(rec) else np.zeros(1)
+    a_ned = rec[["ax_m_s2", "ay_m_s2", "az_m_s2"]].to_numpy() if len(rec) else np.zeros((1, 3))
+    acc = np.linalg.norm(a_ned, axis=1)
     end_t = (sim.collision_t_us if sim.collision_t_us is not None else sim.t_us) - t_nav0
     return FlightResult(
         outcome=outcome,
@@ -174,6 +175,6 @@ def fly(policy: Policy, scene: Any, cfg: FlightConfig, frame_source: Any = None)
         mean_plan_time_s=float(rec["plan_time_s"].mean()) if len(rec) else 0.0,
         record=rec,
         message=message,
-        max_acc_xy_m_s2=float(np.hypot(rec["ax_m_s2"], rec["ay_m_s2"]).max()) if len(rec) else 0.0,
-        max_acc_z_m_s2=float(rec["az_m_s2"].abs().max()) if len(rec) else 0.0,
+        max_acc_xy_m_s2=float(np.hypot(a_ned[:, 0], a_ned[:, 1]).max()),
+        max_acc_z_m_s2=float(np.abs(a_ned[:, 2]).max()),
     )

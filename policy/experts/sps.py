@@ -42,24 +42,25 @@ PHI_MAX_PAPER = math.pi / 15  # the paper's cone half-angle (12°)
 PHI_MAX_DEFAULT = 0.4  # ours in sphere scenes (23°, with eight directions; π/6 with four in sessions 3-20), README.md
 PHI_MAX_LEVEL_DEFAULT = math.pi / 6  # ours when only left/right is searched (the forest; 30°), README.md
 
+# every preset samples left/right with its own n_per_direction and phi_max_rad, as the paper does
+_OWN_LEVEL = dict(level_n_per_direction=None, level_phi_max_rad=None)
+
 # make_policy("sps", preset=...): every deviation flag at its paper-literal value
 SPS_PRESETS: dict[str, dict] = {
     "paper": dict(phi_max_rad=PHI_MAX_PAPER, n_per_direction=8, n_directions=4, directions="paper", axis="course",
                   radius_m=None, radius_time_s=1.0, radius_min_m=0.0, launch_accel_m_s2=math.inf, lookahead_min_m=0.0, lookahead_time_s=0.0,
-                  lookahead_max_m=math.inf, trapped_speed_factor=1.0, relax_horizon=False,
-                  level_n_per_direction=None, level_phi_max_rad=None),
+                  lookahead_max_m=math.inf, trapped_speed_factor=1.0, relax_horizon=False, **_OWN_LEVEL),
     # the labeller of the xy-only student (policy.collect): left/right only at the course altitude,
     # with a wider cone, since a held altitude leaves only the sides to dodge to. On 20 validation
     # seeds at 5 m/s it reached the goal in 18 (static) and 16 (mixed) flights (policy/experts/README.md);
     # the default 30° cone in xy did worse in a session-5 development sweep
     # its sphere stays r = max(v_set, 8 m) (1 s of flight), the labeller of every dataset so far
-    "student_xy": dict(directions="xy", phi_max_rad=1.3, n_per_direction=12, radius_time_s=1.0,
-                       level_n_per_direction=None, level_phi_max_rad=None),
+    "student_xy": dict(directions="xy", phi_max_rad=1.3, n_per_direction=12, radius_time_s=1.0, **_OWN_LEVEL),
     # not in the paper (session 15): eight principal directions (the diagonals too) of 12 samples
     # to 0.3 rad, 96 waypoints; more successes at speed than the four-direction default of
     # sessions 15-20, at three times its planning time per decision (README.md, "Look-ahead and
     # sampling"); since session 21 the default has eight directions too, of 4 samples
-    "dense": dict(n_directions=8, phi_max_rad=0.3, n_per_direction=12, level_n_per_direction=None, level_phi_max_rad=None),
+    "dense": dict(n_directions=8, phi_max_rad=0.3, n_per_direction=12, **_OWN_LEVEL),
 }
 
 
@@ -86,26 +87,31 @@ class SpsConfig:
             raise ValueError(f"directions must be 'paper' or 'xy', got {self.directions!r}")
         if not isinstance(self.n_directions, int) or self.n_directions < 4 or self.n_directions % 4:
             raise ValueError(f"n_directions must be a multiple of 4 (up, down, left and right included), got {self.n_directions!r}")
-        for n, phi, what, optional in ((self.n_per_direction, self.phi_max_rad, "", False),
-                                       (self.level_n_per_direction, self.level_phi_max_rad, "level_", True)):
-            bad_n = (n is None and not optional) or (n is not None and (not isinstance(n, int) or n < 1))
-            bad_phi = (phi is None and not optional) or (phi is not None and not 0 < phi < math.pi / 2)
-            if bad_n or bad_phi:
+        for level, what in ((False, ""), (True, "level_")):  # the level pair after its None fallback
+            n, phi = self.sampling(level)
+            if not (isinstance(n, int) and n >= 1 and isinstance(phi, (int, float)) and 0 < phi < math.pi / 2):
                 raise ValueError(f"{what}n_per_direction must be an int >= 1 and {what}phi_max_rad in (0, π/2)"
-                                 f"{' (or None)' if optional else ''}, got {n!r}, {phi!r}")
+                                 f"{' (or None)' if level else ''}, got {n!r}, {phi!r}")
         if self.radius_m is not None and not self.radius_m > 0:
             raise ValueError(f"radius_m must be > 0, got {self.radius_m}")
         if not 0 < self.radius_time_s < math.inf:
             raise ValueError(f"radius_time_s must be finite and > 0, got {self.radius_time_s}")
 
+    def sampling(self, level: bool) -> tuple[int, float]:
+        """(samples per direction, φ_max) of the sphere-scene search, or with ``level`` of the
+        left/right one (the forest, ``directions="xy"``): the level pair where it is set."""
+        if not level:
+            return self.n_per_direction, self.phi_max_rad
+        return (self.n_per_direction if self.level_n_per_direction is None else self.level_n_per_direction,
+                self.phi_max_rad if self.level_phi_max_rad is None else self.level_phi_max_rad)
+
 
 def sps_angles(cfg: SpsConfig, forest: bool) -> tuple[np.ndarray, np.ndarray]:
     """(φ, θ) of every waypoint, direction-major: θ outer, φ = 0 .. φ_max inner."""
-    n, phi_max = cfg.n_per_direction, cfg.phi_max_rad
-    if forest or cfg.directions == "xy":  # left/right only: level flight
+    level = forest or cfg.directions == "xy"  # left/right only: level flight
+    n, phi_max = cfg.sampling(level)
+    if level:
         thetas = THETAS_FOREST
-        n = n if cfg.level_n_per_direction is None else cfg.level_n_per_direction
-        phi_max = phi_max if cfg.level_phi_max_rad is None else cfg.level_phi_max_rad
     else:  # n_directions = 4 gives THETAS_SPHERES, the paper's, bit for bit (tested)
         thetas = tuple(-math.pi / 2 + 2 * math.pi * k / cfg.n_directions for k in range(cfg.n_directions))
     phis = np.linspace(0.0, phi_max, n)
