@@ -58,7 +58,7 @@ SPS_PRESETS: dict[str, dict] = {
     "student_xy": dict(directions="xy", phi_max_rad=1.3, n_per_direction=12, radius_time_s=1.0, **_OWN_LEVEL),
     # not in the paper (session 15): eight principal directions (the diagonals too) of 12 samples
     # to 0.3 rad, 96 waypoints; more successes at speed than the four-direction default of
-    # sessions 15-20, at three times its planning time per decision (README.md, "Look-ahead and
+    # sessions 15-20, at a higher planning time per decision (README.md, "Look-ahead and
     # sampling"); since session 21 the default has eight directions too, of 4 samples
     "dense": dict(n_directions=8, phi_max_rad=0.3, n_per_direction=12, **_OWN_LEVEL),
 }
