@@ -240,8 +240,10 @@ def main(argv: list[str] | None = None) -> int:
         "accel_max_ratio": cs["acc_max"] / cg["acc_max"] if cs and cg else None,
         "accel_mean_ratio": cs["acc_mean"] / cg["acc_mean"] if cs and cg else None,
         # where the per-flight maxima come from: their horizontal and vertical parts (means over flights)
+        # plan (when flown): the whole-course plan of least manoeuvring (∫|a| dt), tracked by the same
+        # controller, as a reference for how little acceleration these courses need at 17 m/s
         "accel_static_17_m_s2": {p: {k: round(c[f"acc_{k}"], 2) for k in ("mean", "max", "max_xy", "max_z")}
-                                 for p, c in (("sps", cs), ("grid", cg)) if c},
+                                 for p in policies if (c := cells.get((p, "static", 17.0)))},
         "rtf_expert": rtf(PAPER_POLICIES),
         "rtf_sps": rtf(("sps",)),
         "rtf_grid": rtf(("grid",)),
@@ -257,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     files = [] if a.no_plots else plots(cells, scenes, speeds, a.out, results, policies)
     doc = [f"# Expert experiment: SPS vs 16×16 grid ({a.flights} test seeds per cell)", "", table, "", paper, "",
            "accel ratios = SPS / grid in the 17 m/s static cell (mean over flights of per-flight max / mean |a|); "
-           "accel_static_17_m_s2 = those means, with the per-flight maxima of the horizontal (ax, ay) and vertical (az) parts; "
+           "accel_static_17_m_s2 = those means for each expert flown (plan: the least-manoeuvring whole-course plan, a reference), with the per-flight maxima of the horizontal (ax, ay) and vertical (az) parts; "
            "plan_speedup = grid / SPS mean wall time per decision over all cells; rtf = simulated s per wall s per worker "
            "(rtf_expert: SPS and grid); plan = not in the paper: the whole course planned at the first decision "
            "(a beam search over a point mass, privileged, moving spheres included) and tracked (policy/experts/planned.py); "
