@@ -37,6 +37,13 @@ PAPER_17 = {"sps": {"forest": 0.80, "static": 0.88, "mixed": 0.84}, "grid": {"fo
 PAPER_ACC = "SPS max 131.98 m/s², mean 19.45 m/s² in a 17 m/s static scene: ~72 % / ~80 % below the grid"
 
 
+def _mean_or_none(rs: list[dict[str, Any]], field: str) -> float | None:
+    """The mean of ``field`` over the flights, or None when one of them lacks it (a results.jsonl
+    resumed from before session 21 has no acceleration split): no figure for what was not measured."""
+    vals = [r.get(field) for r in rs]
+    return None if not vals or any(v is None for v in vals) else sum(vals) / len(vals)
+
+
 def aggregate(results: list[dict[str, Any]]) -> dict[tuple[str, str, float], dict[str, Any]]:
     cells: dict[tuple[str, str, float], list[dict[str, Any]]] = defaultdict(list)
     for r in results:
@@ -54,8 +61,8 @@ def aggregate(results: list[dict[str, Any]]) -> dict[tuple[str, str, float], dic
             n=n, success=k, rate=k / n if n else 0.0, lo=lo, hi=hi,
             acc_mean=sum(r.get("mean_acc_m_s2") or 0.0 for r in rs) / n,
             acc_max=sum(r.get("max_acc_m_s2") or 0.0 for r in rs) / n,
-            acc_max_xy=sum(r.get("max_acc_xy_m_s2") or 0.0 for r in rs) / n,  # results of before session 21: 0
-            acc_max_z=sum(r.get("max_acc_z_m_s2") or 0.0 for r in rs) / n,
+            acc_max_xy=_mean_or_none(rs, "max_acc_xy_m_s2"),
+            acc_max_z=_mean_or_none(rs, "max_acc_z_m_s2"),
             plan_s=sum((r.get("mean_plan_time_s") or 0.0) * r.get("n_decisions", 0) for r in rs) / max(nd, 1),
             decisions=nd, sim_s=sum(r.get("sim_s") or 0.0 for r in rs), wall_s=sum(r.get("wall_s") or 0.0 for r in rs),
             outcomes=dict(outcomes),
@@ -242,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         # where the per-flight maxima come from: their horizontal and vertical parts (means over flights)
         # plan (when flown): the whole-course plan of least manoeuvring (∫|a| dt), tracked by the same
         # controller, as a reference for how little acceleration these courses need at 17 m/s
-        "accel_static_17_m_s2": {p: {k: round(c[f"acc_{k}"], 2) for k in ("mean", "max", "max_xy", "max_z")}
+        "accel_static_17_m_s2": {p: {k: None if c[f"acc_{k}"] is None else round(c[f"acc_{k}"], 2) for k in ("mean", "max", "max_xy", "max_z")}
                                  for p in policies if (c := cells.get((p, "static", 17.0)))},
         "rtf_expert": rtf(PAPER_POLICIES),
         "rtf_sps": rtf(("sps",)),

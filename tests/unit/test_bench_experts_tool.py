@@ -28,3 +28,15 @@ def test_that_the_expert_benchmark_reports_each_experts_accelerations_from_its_f
     for p, k in (("sps", "sps_success_17"), ("grid", "grid_success_17"), ("plan", "plan_success_17")):
         assert key[k] == {"static": float(rows[p]["outcome"] == "success")}
     assert "plan: the least-manoeuvring whole-course plan" in (tmp_path / "experts.md").read_text()
+
+
+def test_that_results_without_the_acceleration_split_report_none_rather_than_zero():
+    sys.path.insert(0, str(TOOL.parent))
+    import bench_experts
+
+    row = dict(policy="sps", scene="static:1", speed_m_s=17.0, outcome="success", mean_acc_m_s2=9.0, max_acc_m_s2=30.0)
+    new = dict(row, max_acc_xy_m_s2=28.0, max_acc_z_m_s2=12.0)
+    cell = bench_experts.aggregate([row, new])[("sps", "static", 17.0)]
+    assert cell["acc_max"] == 30.0 and cell["acc_max_xy"] is None and cell["acc_max_z"] is None
+    cell = bench_experts.aggregate([new, dict(new, max_acc_xy_m_s2=30.0)])[("sps", "static", 17.0)]
+    assert cell["acc_max_xy"] == 29.0 and cell["acc_max_z"] == 12.0
