@@ -108,6 +108,13 @@ class CollectConfig:
             raise ValueError(f"DAgger model {self.dagger_model}: {e.strerror or e}") from None
         return hashlib.sha256(data + repr(self.dagger_guard_m).encode()).hexdigest()[:8]
 
+    def job(self, scene: str, speed_m_s: float, repeat: int, round_id: str | None = None) -> "Job":
+        """One flight of this collection (a DAgger one when it has a DAgger model); ``round_id``:
+        :meth:`dagger_round` when the caller has it (it hashes the model file)."""
+        rid = self.dagger_round() if round_id is None else round_id
+        return Job(scene, speed_m_s, repeat, dagger=self.dagger_model is not None,
+                   guarded=self.dagger_guard_m is not None, round_id=rid)
+
     def make_expert(self):
         from policy.experts import make_policy
 
@@ -138,7 +145,7 @@ class Job:
 
     dagger: bool = False
     guarded: bool = False  # a DAgger flight with the expert's interventions (CollectConfig.dagger_guard_m)
-    round_id: str = ""  # CollectConfig.dagger_round(); collect() fills it in for DAgger jobs without one
+    round_id: str = ""  # CollectConfig.dagger_round() of a DAgger job's collection
 
     @property
     def name(self) -> str:
@@ -153,14 +160,9 @@ def make_jobs(cfg: CollectConfig, round_id: str | None = None) -> list[Job]:
 
     k = len(cfg.kinds)
     seeds = seeds_for_split("train", -(-cfg.n_scenes // k), first=cfg.first_seed)  # one seed per kind cycle
-    jobs, rid = [], cfg.dagger_round() if round_id is None else round_id
-    for i in range(cfg.n_scenes):
-        kind, seed = cfg.kinds[i % k], seeds[i // k]
-        for v in cfg.speeds_m_s:
-            for r in range(cfg.repeats):
-                jobs.append(Job(f"{kind}:{seed}", v, r, dagger=cfg.dagger_model is not None,
-                                guarded=cfg.dagger_guard_m is not None, round_id=rid))
-    return jobs
+    rid = cfg.dagger_round() if round_id is None else round_id
+    return [cfg.job(f"{cfg.kinds[i % k]}:{seeds[i // k]}", v, r, rid)
+            for i in range(cfg.n_scenes) for v in cfg.speeds_m_s for r in range(cfg.repeats)]
 
 
 def nearest_obstacles(scene, pos_ned_m, t_s: float, k: int) -> np.ndarray:
@@ -266,7 +268,7 @@ def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = 
             raise ValueError(f"{cfg.out_dir} was labelled by {theirs} (shard {shard['name']}), not by {mine}: "
                              "collect into a new --out")
     rid = cfg.dagger_round()
-    jobs = make_jobs(cfg, rid) if jobs is None else [replace(j, round_id=j.round_id or rid) if j.dagger else j for j in jobs]
+    jobs = make_jobs(cfg, rid) if jobs is None else jobs
     for j in jobs:
         if j.dagger != (cfg.dagger_model is not None) or j.guarded != (cfg.dagger_guard_m is not None) or j.round_id != rid:
             raise ValueError(f"job {j.name} does not belong to this collection (DAgger model {cfg.dagger_model}, "

@@ -5,7 +5,7 @@ import json
 import subprocess
 import sys
 
-from policy.collect import CollectConfig, Job, collect
+from policy.collect import CollectConfig, collect
 from policy.runtime import OnnxPolicyRuntime
 from tests.conftest import ROOT
 
@@ -17,8 +17,8 @@ def _ablation(*args: str) -> subprocess.CompletedProcess:
 
 def test_that_the_ablation_trains_exports_and_flies_each_variant_and_resumes(tmp_path):
     data = tmp_path / "data"
-    collect(CollectConfig(out_dir=data, image_size_px=96, workers=1), jobs=[Job("static:1", 5.0, 0), Job("forest:2", 5.0, 1)],
-            progress=False)  # the cpu preset's 96 px
+    cfg = CollectConfig(out_dir=data, image_size_px=96, workers=1)  # the cpu preset's 96 px
+    collect(cfg, jobs=[cfg.job("static:1", 5.0, 0), cfg.job("forest:2", 5.0, 1)], progress=False)
     out = tmp_path / "ablation"
     args = ["--data", str(data), "--out", str(out), "--variants", "depth_only", "event2depth", "--epochs", "1",
             "--max-steps-per-epoch", "2", "--scenes", "static", "--speeds", "5", "--flights", "1", "--workers", "1"]

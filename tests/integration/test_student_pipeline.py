@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from policy.features import STATE_DIM
-from policy.collect import CollectConfig, Job, collect
+from policy.collect import CollectConfig, collect
 from policy.dataset import load_manifest, load_shards
 from policy.export import check_parity, export_onnx, load_student
 from policy.frames import SensorFrames
@@ -31,8 +31,7 @@ SIZE = 32
 def pipeline(tmp_path_factory):
     root = tmp_path_factory.mktemp("student")
     ccfg = CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1)
-    jobs = [Job("static:1", 5.0, 0), Job("forest:2", 5.0, 1)]
-    manifest = collect(ccfg, jobs=jobs, progress=False)
+    manifest = collect(ccfg, jobs=[ccfg.job("static:1", 5.0, 0), ccfg.job("forest:2", 5.0, 1)], progress=False)
     tcfg = TrainConfig(dataset_dir=root / "data", out_dir=root / "run",
                        model=StudentConfig(image_size_px=SIZE, state_inputs="speed_alt_y", head="bins"),  # as the cpu preset
                        epochs=2, batch_size=16, max_steps_per_epoch=4, val_fraction=0.5, num_threads=2)
@@ -60,8 +59,8 @@ def test_that_the_collection_wrote_verified_shards_with_labels_of_unit_length(pi
         assert 5.0 * float(np.max(np.abs(arrays["state"][:, 8]))) < 0.5
     assert {s["expert_directions"] for s in manifest.shards} == {"xy"}
     # collecting again does nothing: both shards are already there
-    again = collect(CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1),
-                    jobs=[Job("static:1", 5.0, 0), Job("forest:2", 5.0, 1)], progress=False)
+    same = CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1)
+    again = collect(same, jobs=[same.job("static:1", 5.0, 0), same.job("forest:2", 5.0, 1)], progress=False)
     assert len(again.shards) == 2
 
 
@@ -167,7 +166,7 @@ def test_that_a_student_spec_hands_over_to_its_expert_at_the_set_time_and_logs_t
 def test_that_a_dagger_round_lets_the_student_fly_while_the_expert_labels(pipeline):
     root, *_, onnx_path = pipeline
     cfg = CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1, dagger_model=onnx_path)
-    m = collect(cfg, jobs=[Job("static:1", 5.0, 0, dagger=True)], progress=False)
+    m = collect(cfg, jobs=[cfg.job("static:1", 5.0, 0)], progress=False)
     rid = cfg.dagger_round()
     assert rid == hashlib.sha256(onnx_path.read_bytes() + b"None").hexdigest()[:8]
     shard = next(s for s in m.shards if s["name"] == f"static-1_v5_r0_dagger-{rid}")
@@ -180,7 +179,7 @@ def test_that_a_dagger_round_lets_the_student_fly_while_the_expert_labels(pipeli
 def test_that_a_guarded_dagger_round_lets_the_expert_fly_where_the_students_heading_is_blocked(pipeline):
     root, *_, onnx_path = pipeline
     cfg = CollectConfig(out_dir=root / "data", image_size_px=SIZE, workers=1, dagger_model=onnx_path, dagger_guard_m=0.0)
-    m = collect(cfg, jobs=[Job("static:1", 5.0, 0, dagger=True, guarded=True)], progress=False)
+    m = collect(cfg, jobs=[cfg.job("static:1", 5.0, 0)], progress=False)
     shard = next(s for s in m.shards if s["name"] == f"static-1_v5_r0_dagger-{cfg.dagger_round()}_guard")
     assert shard["driver"] == str(onnx_path) and shard["guard_m"] == 0.0
     # a barely trained student keeps flying into the static scene's spheres (flying straight ends
@@ -195,14 +194,15 @@ def test_that_a_guarded_dagger_round_lets_the_expert_fly_where_the_students_head
 def test_that_a_dagger_round_with_another_margin_adds_its_own_shards_and_a_rerun_resumes(pipeline):
     root, *_, onnx_path = pipeline
     out = root / "rounds"
-    job = Job("static:1", 5.0, 0, dagger=True, guarded=True)
     first = CollectConfig(out_dir=out, image_size_px=SIZE, workers=1, dagger_model=onnx_path, dagger_guard_m=0.0)
+    job = first.job("static:1", 5.0, 0)
+    assert job.dagger and job.guarded and job.round_id == first.dagger_round()
     names = collect(first, jobs=[job], progress=False).names()
     assert len(names) == 1
     again = collect(first, jobs=[job], progress=False)  # the same round: resumed, nothing flown
     assert again.names() == names
     second = replace(first, dagger_guard_m=0.5)  # a new round: before session 18 its flight was skipped
-    m = collect(second, jobs=[job], progress=False)
+    m = collect(second, jobs=[second.job("static:1", 5.0, 0)], progress=False)
     assert len(m.names()) == 2 and first.dagger_round() != second.dagger_round()
     assert {s["guard_m"] for s in m.shards} == {0.0, 0.5}
     with pytest.raises(ValueError, match="does not belong to this collection"):
