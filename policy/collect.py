@@ -153,6 +153,22 @@ class Job:
         return f"{self.scene.replace(':', '-')}_v{self.speed_m_s:g}_r{self.repeat}" + dagger + ("_guard" if self.guarded else "")
 
 
+def summary_line(shards: list[dict[str, Any]], out_dir: str | Path) -> str:
+    """The dataset in one line: its flights, who flew them and how many reached the goal. A DAgger
+    flight (``_dagger`` in the shard's name, policy.collect.Job.name) is flown by the student."""
+    n = sum(s["n"] for s in shards)
+    dagger = [s for s in shards if "_dagger" in s["name"]]
+    expert = [s for s in shards if "_dagger" not in s["name"]]
+
+    def ok(group: list[dict]) -> int:
+        return sum(s["outcome"] == "success" for s in group)
+
+    line = f"{len(shards)} flights ({len(expert)} flown by the expert, {ok(expert)} reached the goal"
+    if dagger:
+        line += f"; {len(dagger)} by DAgger students, {ok(dagger)} reached the goal"
+    return line + f"), {n} samples in {out_dir}"
+
+
 def make_jobs(cfg: CollectConfig, round_id: str | None = None) -> list[Job]:
     """The collection's jobs; ``round_id``: ``cfg.dagger_round()`` when the caller has it (it
     hashes the model file), else computed here."""

@@ -146,3 +146,17 @@ def test_that_a_first_seed_continues_a_collection_where_a_smaller_one_ended(tmp_
     r = subprocess.run([sys.executable, str(ROOT / "tools" / "collect"), "--out",
                         str(tmp_path / "d"), "--first-seed", "-1", "--scenes", "3"], capture_output=True, text=True)
     assert r.returncode == 2 and "first_seed is an index into the training seeds, >= 0; got -1" in r.stderr
+
+
+def test_that_the_collection_summary_counts_the_experts_and_the_dagger_students_goals_apart():
+    from policy.collect import CollectConfig, Job, summary_line
+
+    cfg = CollectConfig(out_dir="d")
+    expert = [cfg.job("static:1", 5.0, 0), cfg.job("forest:2", 5.0, 0)]
+    student = [Job("static:1", 5.0, 0, dagger=True, round_id="7ec33d39"),
+               Job("static:1", 5.0, 0, dagger=True, guarded=True, round_id="58551501")]
+    shards = [{"name": j.name, "n": n, "outcome": o} for j, n, o in
+              zip(expert + student, (30, 40, 12, 50), ("success", "collision", "collision", "success"))]
+    assert summary_line(shards, "d") == ("4 flights (2 flown by the expert, 1 reached the goal; 2 by DAgger students, "
+                                         "1 reached the goal), 132 samples in d")
+    assert summary_line(shards[:2], "d") == "2 flights (2 flown by the expert, 1 reached the goal), 70 samples in d"
