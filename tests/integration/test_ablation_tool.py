@@ -41,3 +41,19 @@ def test_that_the_ablation_trains_exports_and_flies_each_variant_and_resumes(tmp
     # a folder without a dataset is refused by name
     bad = _ablation("--data", str(tmp_path / "nothing"), "--out", str(out))
     assert bad.returncode == 2 and "manifest.json missing" in bad.stderr
+
+
+def test_that_the_plot_breaks_a_long_policy_label_after_its_commas_and_keeps_every_character():
+    import importlib.machinery
+    import importlib.util
+
+    loader = importlib.machinery.SourceFileLoader("ablation_tool", str(ROOT / "tools" / "ablation"))
+    spec = importlib.util.spec_from_loader("ablation_tool", loader)
+    tool = importlib.util.module_from_spec(spec)
+    loader.exec_module(tool)
+    label = "sps:student_xy,n_per_direction=8,phi_max_rad=0.75,view=depth"
+    wrapped = tool._wrap(label, width=22)
+    assert wrapped.split("\n") == ["sps:student_xy,", "n_per_direction=8,", "phi_max_rad=0.75,", "view=depth"]
+    assert wrapped.replace("\n", "") == label
+    assert tool._wrap("fusion") == "fusion"
+    assert tool._wrap("a,b,c", width=22) == "a,b,c"  # short enough for one line
