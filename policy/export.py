@@ -3,7 +3,8 @@
 Inputs ``depth``, ``bem`` (B,3,S,S) and ``state`` (B, the model's state_dim), output ``velocity_xy`` (B,2), a
 dynamic batch axis, and metadata read by ``policy.runtime``. :func:`check_parity` runs torch and
 onnxruntime on the same inputs and returns the max absolute difference (the tools require
-<= 1e-4 on random and on recorded inputs).
+<= 1e-4 on random and on recorded inputs). A test-time ensemble (``policy.ensemble``: several
+checkpoints, their mirror images) exports the same way, with the same inputs and output.
 """
 from __future__ import annotations
 
@@ -17,10 +18,11 @@ import onnx
 import torch
 
 from perception.camera import DEFAULT_CAMERA
+from policy.ensemble import StudentEnsemble
 from policy.model import StudentConfig, StudentNet
 from policy.runtime import OnnxPolicyRuntime
 
-__all__ = ["export_onnx", "load_student", "check_parity", "OPSET"]
+__all__ = ["export_onnx", "load_student", "load_ensemble", "check_parity", "OPSET"]
 
 OPSET = 17
 
@@ -37,6 +39,15 @@ def load_student(checkpoint: str | Path) -> StudentNet:
     except (KeyError, TypeError, RuntimeError) as e:
         raise ValueError(f"{checkpoint}: not a fusionfly student checkpoint ({e})") from None
     return model.eval()
+
+
+def load_ensemble(checkpoints: list[str | Path], mirror: bool = False) -> StudentNet | StudentEnsemble:
+    """One checkpoint without ``mirror``: that student. Otherwise the test-time average of the
+    checkpoints (and of their mirror images), ``policy.ensemble``."""
+    models = [load_student(c) for c in checkpoints]
+    if len(models) == 1 and not mirror:
+        return models[0]
+    return StudentEnsemble(models, mirror=mirror).eval()
 
 
 def _preprocessing(size: int, state_dim: int, history_frames: int = 1, history_step_s: float = 0.0) -> dict:
@@ -64,7 +75,17 @@ def _export(model: StudentNet, args: tuple, tmp: Path) -> None:
     )
 
 
-def export_onnx(model: StudentNet, path: str | Path, metadata: dict | None = None) -> Path:
+def _variant_and_configs(model: StudentNet | StudentEnsemble) -> tuple[str, dict | list[dict]]:
+    """The model's ``fusionfly.variant`` and ``fusionfly.model_config`` (one config, or the
+    members' configs with the ensemble's own fields)."""
+    if isinstance(model, StudentEnsemble):
+        return model.variant, {"ensemble_members": [m.cfg.to_dict() for m in model.members], "mirror": model.mirror}
+    return model.cfg.variant, model.cfg.to_dict()
+
+
+def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata: dict | None = None) -> Path:
+    """Write ``model`` (a student, or a :class:`policy.ensemble.StudentEnsemble`, which has the
+    same signature) to ``path`` atomically, with the metadata ``policy.runtime`` reads."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     model = model.eval()
@@ -77,11 +98,12 @@ def export_onnx(model: StudentNet, path: str | Path, metadata: dict | None = Non
         warnings.simplefilter("ignore", DeprecationWarning)
         _export(model, args, tmp)
     m = onnx.load(str(tmp))
+    variant, configs = _variant_and_configs(model)
     meta = {
-        "fusionfly.variant": model.cfg.variant,
+        "fusionfly.variant": variant,
         "fusionfly.image_size_px": str(s),
         "fusionfly.state_dim": str(model.cfg.state_dim),
-        "fusionfly.model_config": json.dumps(model.cfg.to_dict()),
+        "fusionfly.model_config": json.dumps(configs),
         "fusionfly.preprocessing": json.dumps(_preprocessing(s, model.cfg.state_dim, model.cfg.history_frames,
                                                               model.cfg.history_step_s)),
         **{f"fusionfly.{k}": (v if isinstance(v, str) else json.dumps(v)) for k, v in (metadata or {}).items()},
@@ -95,8 +117,9 @@ def export_onnx(model: StudentNet, path: str | Path, metadata: dict | None = Non
     return path
 
 
-def check_parity(model: StudentNet, onnx_path: str | Path, depth: np.ndarray, bem: np.ndarray, state: np.ndarray) -> float:
-    rt = OnnxPolicyRuntime(onnx_path, expected_variant=model.cfg.variant)
+def check_parity(model: StudentNet | StudentEnsemble, onnx_path: str | Path, depth: np.ndarray, bem: np.ndarray,
+                 state: np.ndarray) -> float:
+    rt = OnnxPolicyRuntime(onnx_path, expected_variant=_variant_and_configs(model)[0])
     with torch.no_grad():
         ref = model(*(torch.from_numpy(np.array(x, np.float32)) for x in (depth, bem, state))).numpy()
     got = rt.predict(depth, bem, state)
