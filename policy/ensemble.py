@@ -18,8 +18,8 @@ preprocessing contract: the runtime and the companion load it as they load one s
   normalised.
 
 Decision (session 25): averaging is done at test time only; each member is trained alone. On 50
-validation scenes per kind at 5 m/s (models/README.md, "Averaging students at test time") it
-lifted the forest and left the static and mixed scenes where they were.
+validation and 50 test scenes per kind at 5 m/s (models/README.md, "Averaging students at test
+time") it lifted the forest and left the static and mixed scenes where they were.
 """
 from __future__ import annotations
 
