@@ -75,7 +75,7 @@ def _export(model: StudentNet, args: tuple, tmp: Path) -> None:
     )
 
 
-def _variant_and_configs(model: StudentNet | StudentEnsemble) -> tuple[str, dict | list[dict]]:
+def _variant_and_configs(model: StudentNet | StudentEnsemble) -> tuple[str, dict]:
     """The model's ``fusionfly.variant`` and ``fusionfly.model_config`` (one config, or the
     members' configs with the ensemble's own fields)."""
     if isinstance(model, StudentEnsemble):
