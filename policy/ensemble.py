@@ -7,9 +7,9 @@ preprocessing contract: the runtime and the companion load it as they load one s
 - **Members.** Every member must read the same inputs the same way: image size, state length,
   frame history and head (the bins head with the same bins, or the regression head). Variants may
   differ; the model's ``fusionfly.variant`` is then the members' variants joined by ``+``.
-- **Mirror** (``mirror=True``). Each member also sees the mirror image of its input (images
-  flipped left/right, the state's features multiplied by ``policy.features.MIRROR_SIGNS``, as
-  the training's flip augmentation does), and its answer is mirrored back. The averaged policy is
+- **Mirror** (``mirror=True``). Each member also sees the mirror image of its input
+  (``policy.model.mirror_inputs``, which the training's flip augmentation uses too), and its
+  answer is mirrored back. The averaged policy is
   then exactly left/right symmetric (tested).
 - **How answers are averaged.** Bins head: the mean of the members' (and mirror passes')
   probabilities over the headings, decoded as one student decodes its own (its most likely bin,
@@ -29,8 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from policy.features import MIRROR_SIGNS
-from policy.model import StudentConfig, StudentNet
+from policy.model import StudentConfig, StudentNet, mirror_inputs
 
 __all__ = ["StudentEnsemble"]
 
@@ -45,15 +44,14 @@ class StudentEnsemble(nn.Module):
         if not members:
             raise ValueError("an ensemble needs at least one student")
         first = members[0].cfg
+        fields = _SHARED + (_SHARED_BINS if first.head == "bins" else ())
         for i, m in enumerate(members[1:], start=1):
-            fields = _SHARED + (_SHARED_BINS if first.head == "bins" else ())
             for f in fields:
                 if getattr(m.cfg, f) != getattr(first, f):
                     raise ValueError(f"ensemble member {i} has {f}={getattr(m.cfg, f)!r}, member 0 has "
                                      f"{getattr(first, f)!r}: every member must read the same inputs the same way")
         self.members = nn.ModuleList(members)
         self.mirror = bool(mirror)
-        self.register_buffer("mirror_signs", torch.from_numpy(MIRROR_SIGNS[:first.state_dim].copy()), persistent=False)
         self.register_buffer("mirror_xy", torch.tensor([1.0, -1.0]), persistent=False)
 
     @property
@@ -70,9 +68,7 @@ class StudentEnsemble(nn.Module):
         """depth, bem: (B,3,S,S); state: (B, state_dim) -> unit xy velocity (B, 2)."""
         n = depth.shape[0]
         if self.mirror:  # one batch of 2B: the inputs, then their mirror images
-            depth = torch.cat([depth, depth.flip(-1)])
-            bem = torch.cat([bem, bem.flip(-1)])
-            state = torch.cat([state, state * self.mirror_signs])
+            depth, bem, state = (torch.cat([x, xm]) for x, xm in zip((depth, bem, state), mirror_inputs(depth, bem, state)))
         bins = self.cfg.head == "bins"
         total = 0
         for m in self.members:
@@ -83,6 +79,6 @@ class StudentEnsemble(nn.Module):
                 # a mirrored unit vector has its y negated
                 a = a[:n] + (a[n:].flip(1) if bins else a[n:] * self.mirror_xy)
             total = total + a
-        if bins:  # decode_bins softmaxes its input: log p gives p back
-            return self.members[0].decode_bins(torch.log(total / total.sum(dim=1, keepdim=True)))
+        if bins:  # decode_bins softmaxes its input, so log(total) gives back total / its sum: the mean
+            return self.members[0].decode_bins(torch.log(total))
         return F.normalize(total, dim=1, eps=1e-6)

@@ -75,12 +75,13 @@ def _export(model: StudentNet, args: tuple, tmp: Path) -> None:
     )
 
 
-def _variant_and_configs(model: StudentNet | StudentEnsemble) -> tuple[str, dict]:
-    """The model's ``fusionfly.variant`` and ``fusionfly.model_config`` (one config, or the
-    members' configs with the ensemble's own fields)."""
+def _model_metadata(model: StudentNet | StudentEnsemble) -> dict[str, str]:
+    """``fusionfly.model_config``: the student's config, or an ensemble's members' configs; an
+    ensemble also says whether it averages the mirror images (``fusionfly.mirror``)."""
     if isinstance(model, StudentEnsemble):
-        return model.variant, {"ensemble_members": [m.cfg.to_dict() for m in model.members], "mirror": model.mirror}
-    return model.cfg.variant, model.cfg.to_dict()
+        return {"fusionfly.model_config": json.dumps({"ensemble_members": [m.cfg.to_dict() for m in model.members]}),
+                "fusionfly.mirror": json.dumps(model.mirror)}
+    return {"fusionfly.model_config": json.dumps(model.cfg.to_dict())}
 
 
 def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata: dict | None = None) -> Path:
@@ -98,12 +99,11 @@ def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata:
         warnings.simplefilter("ignore", DeprecationWarning)
         _export(model, args, tmp)
     m = onnx.load(str(tmp))
-    variant, configs = _variant_and_configs(model)
     meta = {
-        "fusionfly.variant": variant,
+        "fusionfly.variant": model.variant,
         "fusionfly.image_size_px": str(s),
         "fusionfly.state_dim": str(model.cfg.state_dim),
-        "fusionfly.model_config": json.dumps(configs),
+        **_model_metadata(model),
         "fusionfly.preprocessing": json.dumps(_preprocessing(s, model.cfg.state_dim, model.cfg.history_frames,
                                                               model.cfg.history_step_s)),
         **{f"fusionfly.{k}": (v if isinstance(v, str) else json.dumps(v)) for k, v in (metadata or {}).items()},
@@ -119,7 +119,7 @@ def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata:
 
 def check_parity(model: StudentNet | StudentEnsemble, onnx_path: str | Path, depth: np.ndarray, bem: np.ndarray,
                  state: np.ndarray) -> float:
-    rt = OnnxPolicyRuntime(onnx_path, expected_variant=_variant_and_configs(model)[0])
+    rt = OnnxPolicyRuntime(onnx_path, expected_variant=model.variant)
     with torch.no_grad():
         ref = model(*(torch.from_numpy(np.array(x, np.float32)) for x in (depth, bem, state))).numpy()
     got = rt.predict(depth, bem, state)

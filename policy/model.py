@@ -49,9 +49,10 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.models import mobilenet_v3_small
 
-from policy.features import STATE_DIM
+from policy.features import MIRROR_SIGNS, STATE_DIM
 
-__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "BACKBONES", "make_backbone", "load_backbone_weights"]
+__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "BACKBONES", "make_backbone", "load_backbone_weights",
+           "mirror_inputs"]
 
 VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
 HEADS = ("regression", "bins")
@@ -167,6 +168,14 @@ class CrossAttention(nn.Module):
         return w @ v  # (B, T, d)
 
 
+def mirror_inputs(depth: Tensor, bem: Tensor, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The left/right mirror image of a student's inputs (y -> -y): images (..., S, S) flipped
+    across their width, state features (B, n) times ``policy.features.MIRROR_SIGNS[:n]``. The
+    training's flip augmentation and ``policy.ensemble``'s mirror pass both use it."""
+    signs = torch.as_tensor(MIRROR_SIGNS[:state.shape[-1]], dtype=state.dtype, device=state.device)
+    return depth.flip(-1), bem.flip(-1), state * signs
+
+
 def make_backbone(name: str) -> nn.Module:
     """(B,3,H,W) -> (B, BACKBONES[name], H/32, W/32)."""
     if name == "mobilenet_v3_small":
@@ -198,6 +207,10 @@ class StudentNet(nn.Module):
         self.head = nn.Sequential(nn.Linear(cfg.fused_dim + cfg.state_hidden, cfg.head_hidden), nn.ReLU(),
                                   nn.Linear(cfg.head_hidden, cfg.head_outputs))
         self.register_buffer("bin_angles", cfg.bin_angles_rad(), persistent=False)
+
+    @property
+    def variant(self) -> str:
+        return self.cfg.variant
 
     @staticmethod
     def _positional(cfg: StudentConfig) -> nn.Parameter | None:

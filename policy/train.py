@@ -33,10 +33,10 @@ import torch
 from tqdm import tqdm
 
 from policy.dataset import load_manifest, load_shards
-from policy.features import MIRROR_SIGNS, STATE_DIM
+from policy.features import STATE_DIM
 from policy.history import lag_indices
 from policy.loss import binned_imitation_loss, imitation_loss
-from policy.model import StudentConfig, StudentNet, load_backbone_weights
+from policy.model import StudentConfig, StudentNet, load_backbone_weights, mirror_inputs
 
 __all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene", "init_from_checkpoint", "InMemorySamples", "batch_loss",
            "late_sample_weights", "lr_at_step"]
@@ -172,8 +172,7 @@ class InMemorySamples:
         vset = torch.from_numpy(self.meta[idx, 3].copy())
         if flip is not None and flip.any():
             f = torch.from_numpy(flip)
-            d[f], b[f] = d[f].flip(-1), b[f].flip(-1)
-            st[f] *= torch.from_numpy(MIRROR_SIGNS[:st.shape[1]])  # the mirror-image flight's features
+            d[f], b[f], st[f] = mirror_inputs(d[f], b[f], st[f])  # the mirror-image flight's inputs
             lab[f, 1] *= -1
             obs[f, :, 1] *= -1
         if self.history_frames == 1:  # (B, 1, S, S): one frame repeated to the 3 channels
