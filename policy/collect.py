@@ -218,6 +218,13 @@ class _Recorder:
         if self.driver is not None:
             self.driver.reset(scene, v_set_m_s)
 
+    def _candidates(self) -> np.ndarray | None:
+        """The labeller's piece clearances (C, J) of the decision just made, where it has them
+        (SPS and the grid, with or without a view); the clearance head's target (policy.model)."""
+        ev = getattr(self.expert, "last", None)
+        pieces = getattr(ev, "piece_clearance_m", None)
+        return None if pieces is None else np.asarray(pieces, np.float32)
+
     def act(self, obs: Observation) -> Command:
         cmd = self.expert.act(obs)
         st = obs.state
@@ -230,6 +237,7 @@ class _Recorder:
             state_features(st.vel_ned_m_s, st.q_frd_to_ned, obs.v_set_m_s, -st.pos_ned_m[2], obs.hold_alt_m, st.pos_ned_m[1]),
             label, nearest_obstacles(self.scene, st.pos_ned_m, obs.t_s, self.k),
             np.array([obs.t_s, st.pos_ned_m[0], st.pos_ned_m[1], obs.v_set_m_s], np.float32),
+            cand=self._candidates(),
         )
         if self.driver is not None:
             mine = self.driver.act(obs)

@@ -16,6 +16,12 @@ Layout (``schema_version`` 1)::
                                                        1 vertical cylinder: dz unused); padded with
                                                        radius 0 at 1 km
     DATASET/<name>/meta.npy        (N, 4)    float32   t_s, x_m, y_m, v_set_m_s
+    DATASET/<name>/cand.npy        (N, C, J) float32   optional (session 26): the labeller's clearance (m,
+                                                       after the vehicle radius) of each of its C candidate
+                                                       paths over each of their J pieces
+                                                       (policy.experts.common.Evaluation.piece_clearance_m),
+                                                       the target of the student's ``head="clearance"``;
+                                                       listed in the shard's "files" only where recorded
 
 The images are stored single-channel at the training resolution; ``network_input`` repeats
 them to three channels (``expand``). A shard is written into a temporary folder and renamed,
@@ -43,10 +49,11 @@ import numpy as np
 
 from policy.features import COURSE_HALF_WIDTH_M, STATE_DIM
 
-__all__ = ["SCHEMA_VERSION", "ShardWriter", "Manifest", "load_manifest", "load_shards", "DatasetError", "FILES"]
+__all__ = ["SCHEMA_VERSION", "ShardWriter", "Manifest", "load_manifest", "load_shards", "DatasetError", "FILES", "OPTIONAL_FILES"]
 
 SCHEMA_VERSION = 1
 FILES = ("depth", "bem", "state", "label", "obstacles", "meta")
+OPTIONAL_FILES = ("cand",)  # written when every sample of the flight has one; loaded where the shard lists it
 log = logging.getLogger("policy.dataset")
 
 
@@ -118,10 +125,10 @@ class ShardWriter:
 
     def __init__(self, image_size_px: int, k_obstacles: int) -> None:
         self.size, self.k = image_size_px, k_obstacles
-        self.rows: dict[str, list[np.ndarray]] = {k: [] for k in FILES}
+        self.rows: dict[str, list[np.ndarray]] = {k: [] for k in FILES + OPTIONAL_FILES}
 
     def add(self, depth: np.ndarray, bem: np.ndarray, state: np.ndarray, label: np.ndarray,
-            obstacles: np.ndarray, meta: np.ndarray) -> None:
+            obstacles: np.ndarray, meta: np.ndarray, cand: np.ndarray | None = None) -> None:
         s, k = self.size, self.k
         if depth.shape != (s, s) or bem.shape != (s, s):
             raise DatasetError(f"images must be ({s}, {s}), got depth {depth.shape}, bem {bem.shape}")
@@ -129,6 +136,12 @@ class ShardWriter:
             raise DatasetError(f"obstacles must be ({k}, 5), got {obstacles.shape}")
         if state.shape != (STATE_DIM,):
             raise DatasetError(f"state must be ({STATE_DIM},) (policy.features.state_features), got {state.shape}")
+        if (cand is None) != (not self.rows["cand"]) and len(self):
+            raise DatasetError("cand (candidate clearances) must be given for every sample of a flight or for none")
+        if cand is not None:
+            if cand.ndim != 2 or (self.rows["cand"] and cand.shape != self.rows["cand"][0].shape):
+                raise DatasetError(f"cand must be (C, J), the same for every sample, got {cand.shape}")
+            self.rows["cand"].append(cand.astype(np.float32))
         self.rows["depth"].append(depth.astype(np.float16))
         self.rows["bem"].append((bem != 0).astype(np.uint8))
         self.rows["state"].append(state.astype(np.float32))
@@ -147,7 +160,7 @@ class ShardWriter:
         shapes = {"depth": (0, self.size, self.size), "bem": (0, self.size, self.size), "state": (0, STATE_DIM),
                   "label": (0, 2), "obstacles": (0, self.k, 5), "meta": (0, 4)}
         files = {}
-        for key in FILES:
+        for key in FILES + tuple(k for k in OPTIONAL_FILES if self.rows[k]):
             arr = np.stack(self.rows[key]) if self.rows[key] else np.zeros(shapes[key], np.float32)
             np.save(folder / f"{key}.npy", arr)
             files[key] = _sha256(folder / f"{key}.npy")
@@ -163,7 +176,7 @@ def load_shards(manifest: Manifest, names: list[str] | None = None, verify: bool
         folder = manifest.root / shard["name"]
         try:
             arrays = {}
-            for key in FILES:
+            for key in FILES + tuple(k for k in OPTIONAL_FILES if k in shard["files"]):
                 path = folder / f"{key}.npy"
                 if not path.exists():
                     raise DatasetError(f"missing {path.name}")

@@ -5,7 +5,8 @@ velocity, so ``policy.export`` writes it as one ONNX graph with the same inputs,
 preprocessing contract: the runtime and the companion load it as they load one student.
 
 - **Members.** Every member must read the same inputs the same way: image size, state length,
-  frame history and head (the bins head with the same bins, or the regression head). Variants may
+  frame history and head (the bins head with the same bins, the clearance head with the same
+  candidates, or the regression head). Variants may
   differ; the model's ``fusionfly.variant`` is then the members' variants joined by ``+``.
 - **Mirror** (``mirror=True``). Each member also sees the mirror image of its input
   (``policy.model.mirror_inputs``, which the training's flip augmentation uses too), and its
@@ -15,7 +16,8 @@ preprocessing contract: the runtime and the companion load it as they load one s
   probabilities over the headings, decoded as one student decodes its own (its most likely bin,
   refined over its neighbours): a left and a right dodge are never averaged into "straight on",
   the mode with the most probability mass wins. Regression head: the mean of the unit vectors,
-  normalised.
+  normalised. Clearance head (policy.clearance): the mean of the predicted candidate
+  clearances (a mirror pass's right candidates are the left ones), then one decision.
 
 Decision (session 25): averaging is done at test time only; each member is trained alone. On 50
 validation and 50 test scenes per kind at 5 m/s (models/README.md, "Averaging students at test
@@ -36,6 +38,7 @@ __all__ = ["StudentEnsemble"]
 # what every member must share: the inputs' contract and, for the bins head, the headings
 _SHARED = ("image_size_px", "state_dim", "history_frames", "history_step_s", "head")
 _SHARED_BINS = ("n_bins", "bin_max_rad")
+_SHARED_CLEARANCE = ("cand_per_side", "cand_phi_max_rad", "cand_pieces")
 
 
 class StudentEnsemble(nn.Module):
@@ -44,7 +47,7 @@ class StudentEnsemble(nn.Module):
         if not members:
             raise ValueError("an ensemble needs at least one student")
         first = members[0].cfg
-        fields = _SHARED + (_SHARED_BINS if first.head == "bins" else ())
+        fields = _SHARED + {"bins": _SHARED_BINS, "clearance": _SHARED_CLEARANCE}.get(first.head, ())
         for i, m in enumerate(members[1:], start=1):
             for f in fields:
                 if getattr(m.cfg, f) != getattr(first, f):
@@ -70,6 +73,8 @@ class StudentEnsemble(nn.Module):
         if self.mirror:  # one batch of 2B: the inputs, then their mirror images
             depth, bem, state = (torch.cat([x, xm]) for x, xm in zip((depth, bem, state), mirror_inputs(depth, bem, state)))
         bins = self.cfg.head == "bins"
+        if self.cfg.head == "clearance":  # the mean of the predicted clearances, then one decision
+            return self._decide_clearance(depth, bem, state, n)
         total = 0
         for m in self.members:
             out = m.head_output(depth, bem, state)  # (B or 2B, n_bins) logits or (.., 2)
@@ -82,3 +87,18 @@ class StudentEnsemble(nn.Module):
         if bins:  # decode_bins softmaxes its input, so log(total) gives back total / its sum: the mean
             return self.members[0].decode_bins(torch.log(total))
         return F.normalize(total, dim=1, eps=1e-6)
+
+    def _decide_clearance(self, depth: Tensor, bem: Tensor, state: Tensor, n: int) -> Tensor:
+        """head="clearance": the members' (and mirror passes') predicted clearances averaged, a
+        mirrored candidate being the other side's (policy.clearance.mirror_candidates)."""
+        from policy.clearance import mirror_candidates
+
+        first = self.members[0]
+        total = 0
+        for m in self.members:
+            c = m.clearances(m.head_output(depth, bem, state))  # (B or 2B, C, J)
+            if self.mirror:
+                c = 0.5 * (c[:n] + mirror_candidates(c[n:], m.cfg.cand_per_side))
+            total = total + c
+        total = total / len(self.members)
+        return first.decode_clearance(total.flatten(1), state[:n])

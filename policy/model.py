@@ -32,8 +32,10 @@ nearly equal one, a regressed direction is their average, straight on. A classif
 one mode. On the validation split of the final session-6 dataset, for labels with |y| >= 0.5
 (``tools/dodge_agreement.py``): the session-5 regression student got the sign right in 67 %
 and dodged 0.25 on average (labels 0.77); the shipped bins student 71 % and 0.42
-(models/README.md). The I/O signature and the ONNX output (``velocity_xy``) are the same for
-both heads.
+(models/README.md). ``"clearance"`` (session 26, policy.clearance): the head regresses the
+labeller's clearance of each of its candidate paths, piece by piece, and the labeller's own
+score and margin rule pick the heading inside the graph. The I/O signature and the ONNX output
+(``velocity_xy``) are the same for every head.
 
 ImageNet weights load from a local torchvision MobileNet-V3-Small state-dict file; nothing is
 downloaded.
@@ -55,7 +57,7 @@ __all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "
            "mirror_inputs"]
 
 VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
-HEADS = ("regression", "bins")
+HEADS = ("regression", "bins", "clearance")
 STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8), "speed_alt_y": (7, 8, 9),
                 "vel_speed_alt_y": (0, 1, 2, 7, 8, 9)}  # feature indices kept
 BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
@@ -88,6 +90,12 @@ class StudentConfig:
     head: str = "regression"  # "regression" (paper): 2 outputs normalised; "bins": heading classifier (docstring)
     n_bins: int = 23  # head="bins": headings evenly spaced over [-bin_max_rad, bin_max_rad]
     bin_max_rad: float = 1.3  # the xy labeller's cone (policy.experts.sps SPS_PRESETS["student_xy"])
+    # head="clearance" (session 26, policy.clearance): the labeller's candidates, n_per_side
+    # headings per side from 0 to cand_phi_max_rad, each path in cand_pieces pieces (the
+    # depth labeller's: phi_max_rad=0.75, n_per_direction=8; FeasibilityConfig.path_samples)
+    cand_per_side: int = 8
+    cand_phi_max_rad: float = 0.75
+    cand_pieces: int = 6
     # "mobilenet_v3_small" (the paper's); "small_cnn": five stride-2 3x3 conv + BN + ReLU layers
     # (16, 32, 64, 64, 64 channels), the same stride 32 and token grid, 98 k parameters against
     # the MobileNet's 927 k: not the paper's network, a fast stand-in for studies on a CPU (session 8:
@@ -109,6 +117,11 @@ class StudentConfig:
         if self.head == "bins" and not (self.n_bins >= 3 and self.n_bins % 2 == 1 and 0 < self.bin_max_rad < math.pi):
             raise ValueError(f"head='bins' needs an odd n_bins >= 3 (one bin straight on) and 0 < bin_max_rad < pi, "
                              f"got n_bins={self.n_bins}, bin_max_rad={self.bin_max_rad}")
+        if self.head == "clearance":
+            if self.state_dim < STATE_DIM:
+                raise ValueError(f"head='clearance' decides from state features 7-9 (v_set, altitude error, course y): "
+                                 f"state_dim must be {STATE_DIM}, got {self.state_dim}")
+            self.candidates()  # checks the candidate fields
         if self.pooling not in ("flatten", "mean"):
             raise ValueError(f"pooling must be 'flatten' or 'mean', got {self.pooling!r}")
         if self.state_inputs not in STATE_INPUTS:
@@ -132,7 +145,14 @@ class StudentConfig:
 
     @property
     def head_outputs(self) -> int:
+        if self.head == "clearance":
+            return self.candidates().n_candidates * self.cand_pieces
         return self.n_bins if self.head == "bins" else 2
+
+    def candidates(self):
+        from policy.clearance import CandidateGeometry
+
+        return CandidateGeometry(n_per_side=self.cand_per_side, phi_max_rad=self.cand_phi_max_rad, pieces=self.cand_pieces)
 
     def bin_angles_rad(self) -> Tensor:
         """(n_bins,) headings of the bins, from -bin_max_rad (left of the course axis in NED: -y) up."""
@@ -207,6 +227,8 @@ class StudentNet(nn.Module):
         self.head = nn.Sequential(nn.Linear(cfg.fused_dim + cfg.state_hidden, cfg.head_hidden), nn.ReLU(),
                                   nn.Linear(cfg.head_hidden, cfg.head_outputs))
         self.register_buffer("bin_angles", cfg.bin_angles_rad(), persistent=False)
+        if cfg.head == "clearance":
+            self.register_buffer("cand_headings", cfg.candidates().headings_rad(), persistent=False)
 
     @property
     def variant(self) -> str:
@@ -246,7 +268,20 @@ class StudentNet(nn.Module):
         out = self.head_output(depth, bem, state)
         if self.cfg.head == "bins":
             return self.decode_bins(out)
+        if self.cfg.head == "clearance":
+            return self.decode_clearance(out, state)
         return F.normalize(out, dim=1, eps=1e-6)
+
+    def clearances(self, out: Tensor) -> Tensor:
+        """(B, C·J) head output -> (B, C, J) predicted candidate clearances, m (head="clearance")."""
+        return out.reshape(out.shape[0], self.cfg.cand_per_side * 2, self.cfg.cand_pieces)
+
+    def decode_clearance(self, out: Tensor, state: Tensor) -> Tensor:
+        """(B, C·J) predicted clearances -> unit xy (B, 2): the labeller's choice rule
+        (policy.clearance.decide) on them."""
+        from policy.clearance import decide
+
+        return decide(self.clearances(out), state, self.cand_headings, self.cfg.candidates())
 
     def decode_bins(self, logits: Tensor) -> Tensor:
         """(B, n_bins) logits -> unit xy (B, 2): the most likely bin's heading, refined by the

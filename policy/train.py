@@ -30,8 +30,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from tqdm import tqdm
 
+from policy.clearance import CLEARANCE_CLIP_M, mirror_candidates
 from policy.dataset import load_manifest, load_shards
 from policy.features import STATE_DIM
 from policy.history import lag_indices
@@ -86,6 +88,8 @@ class TrainConfig:
         if self.lr_min is not None and not 0.0 <= self.lr_min <= self.lr:
             raise ValueError(f"lr_min must be in [0, lr = {self.lr}], got {self.lr_min}")
 
+
+CLEARANCE_HUBER_M = 0.1  # head="clearance": the Huber loss is quadratic below 0.1 m of error (a margin step is 0.2 m)
 
 PRESETS = {
     # both feed the network only v_set, the altitude error and the course y of the state (StudentConfig.state_inputs)
@@ -146,6 +150,8 @@ class InMemorySamples:
         self.depth, self.bem = cat("depth"), cat("bem")
         self.state = np.ascontiguousarray(cat("state")[:, :state_dim])
         self.label, self.obstacles, self.meta = cat("label"), cat("obstacles"), cat("meta")
+        # the labeller's candidate clearances (N, C, J), where every shard has them (head="clearance")
+        self.cand = cat("cand") if shards and all("cand" in s for s in shards.values()) else None
         self.history_frames = history_frames
         rows, start = [], 0
         for name, s in shards.items():
@@ -182,6 +188,18 @@ class InMemorySamples:
         return [t.to(device) for t in (d3, b3, st, lab, obs, vset)]
 
 
+    def candidates(self, idx: np.ndarray, flip: np.ndarray | None, device: torch.device) -> torch.Tensor:
+        """(B, C, J) targets of head="clearance", mirrored where ``flip`` is (the same flip as :meth:`batch`)."""
+        if self.cand is None:
+            raise ValueError("head='clearance' needs the labeller's candidate clearances (cand.npy) in every shard; "
+                             "this dataset has shards without them (collected before session 26?): collect a new one")
+        c = torch.from_numpy(self.cand[idx].astype(np.float32))
+        if flip is not None and flip.any():
+            f = torch.from_numpy(flip)
+            c[f] = mirror_candidates(c[f], c.shape[1] // 2)
+        return c.to(device)
+
+
 def _device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -189,15 +207,32 @@ def _device(name: str) -> torch.device:
 
 
 def batch_loss(model: StudentNet, d, b, st, lab, obs, vset, horizon_s: float = 1.0, w_penalty: float = 0.3,
-               amp: bool = False):
-    """(total, velocity MSE, penalty) of one batch, in the form the model's head calls for (policy.loss)."""
+               amp: bool = False, cand: torch.Tensor | None = None):
+    """(total, velocity MSE, penalty) of one batch, in the form the model's head calls for (policy.loss).
+    head="clearance": (Huber loss of the clearances, MSE of the decided velocity, 0); ``cand`` its targets."""
     with torch.autocast(device_type=d.device.type, dtype=torch.float16, enabled=amp):
         out = model.head_output(d, b, st)
     out = out.float()
+    if model.cfg.head == "clearance":
+        if cand is None:
+            raise ValueError("head='clearance' needs the candidate clearances (cand) of the batch")
+        return clearance_loss(model, out, st, lab, cand)
     if model.cfg.head == "bins":
         return binned_imitation_loss(out, model.decode_bins(out), model.bin_angles, lab, vset, obs, horizon_s, w_penalty)
     pred = torch.nn.functional.normalize(out, dim=1, eps=1e-6)
     return imitation_loss(pred, lab, vset, obs, horizon_s, w_penalty)
+
+
+def clearance_loss(model: StudentNet, out: torch.Tensor, st, lab, cand: torch.Tensor):
+    """(Huber(predicted, clipped target clearances), MSE(decided velocity, label), 0): the
+    clearance head learns the clearances; its decision (policy.clearance) has no gradient, and
+    its velocity error is reported as the other heads' is."""
+    lo, hi = CLEARANCE_CLIP_M
+    pred = model.clearances(out)
+    loss = F.smooth_l1_loss(pred, cand.clamp(lo, hi), beta=CLEARANCE_HUBER_M)
+    with torch.no_grad():
+        vel = ((model.decode_clearance(out, st) - lab) ** 2).sum(dim=1).mean()
+    return loss, vel, torch.zeros((), device=out.device)
 
 
 def init_from_checkpoint(model: StudentNet, path: Path) -> tuple[int, int]:
@@ -238,7 +273,8 @@ def _evaluate(model, data: InMemorySamples, cfg: TrainConfig, device) -> tuple[f
         for i in range(0, len(data), cfg.batch_size):
             idx = np.arange(i, min(i + cfg.batch_size, len(data)))
             d, b, st, lab, obs, vset = data.batch(idx, None, device)
-            t, v, p = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight)
+            cand = data.candidates(idx, None, device) if model.cfg.head == "clearance" else None
+            t, v, p = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight, cand=cand)
             n = len(idx)
             tot, vel, pen = tot + t.item() * n, vel + v.item() * n, pen + p.item() * n
     return tot / len(data), vel / len(data), pen / len(data)
@@ -346,9 +382,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             idx = np.sort(order[step * cfg.batch_size:(step + 1) * cfg.batch_size])
             flip = rng.random(len(idx)) < 0.5 if cfg.flip_augment else None
             d, b, st, lab, obs, vset = tr.batch(idx, flip, device)
+            cand = tr.candidates(idx, flip, device) if model.cfg.head == "clearance" else None
             for g in opt.param_groups:
                 g["lr"] = lr_at_step(cfg, epoch * n_steps + step, cfg.epochs * n_steps)
-            loss, _, _ = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight, amp)
+            loss, _, _ = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight, amp, cand)
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.step(opt)

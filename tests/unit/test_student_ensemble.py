@@ -33,7 +33,7 @@ def _mirrored(depth, bem, state):
     return depth.flip(-1), bem.flip(-1), state * torch.from_numpy(MIRROR_SIGNS[:STATE_DIM])
 
 
-@pytest.mark.parametrize("head", ["bins", "regression"])
+@pytest.mark.parametrize("head", ["bins", "regression", "clearance"])
 def test_that_the_mirror_average_is_exactly_left_right_symmetric_and_a_lone_student_is_not(head):
     nets = [_net(0, head=head), _net(1, head=head)]
     x = _inputs()
@@ -45,7 +45,14 @@ def test_that_the_mirror_average_is_exactly_left_right_symmetric_and_a_lone_stud
     torch.testing.assert_close(out_m, out * torch.tensor([1.0, -1.0]), atol=2e-6, rtol=0)
     assert torch.allclose(out.norm(dim=1), torch.ones(len(out)), atol=1e-5)
     # an untrained student is not symmetric by itself, so the equality above is the averaging's doing
-    assert (lone_m - lone * torch.tensor([1.0, -1.0])).abs().max() > 1e-3
+    if head == "clearance":  # its decision can be symmetric by chance (the score's own terms are); its clearances are not
+        from policy.clearance import mirror_candidates
+
+        with torch.no_grad():
+            c, c_m = (nets[0].clearances(nets[0].head_output(*xx)) for xx in (x, _mirrored(*x)))
+        assert (mirror_candidates(c_m, nets[0].cfg.cand_per_side) - c).abs().max() > 1e-3
+    else:
+        assert (lone_m - lone * torch.tensor([1.0, -1.0])).abs().max() > 1e-3
 
 
 def test_that_the_ensemble_decodes_the_mean_of_its_members_heading_probabilities():

@@ -1,0 +1,148 @@
+"""The clearance head (policy.clearance, head="clearance"): its decision is the labeller's, it is
+mirror-equivariant, it trains on recorded candidate clearances and exports with parity."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from policy.clearance import CandidateGeometry, decide, mirror_candidates
+from policy.collect import CollectConfig, collect
+from policy.dataset import ShardWriter, load_manifest, load_shards
+from policy.experts.common import FeasibilityConfig, ScoreConfig, relax_horizon_and_select, score_candidates
+from policy.features import MIRROR_SIGNS, STATE_DIM, state_features
+from policy.model import StudentConfig, StudentNet
+
+S = 64
+GOAL_X_M = 60.0  # FlightConfig's goal (policy.runner)
+LABELLER = (("n_per_direction", 8), ("phi_max_rad", 0.75), ("view", "depth"))  # the depth labeller of policy.collect
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    """One depth-labelled flight through a static scene at 5 m/s, as tools/collect records it."""
+    root = tmp_path_factory.mktemp("cand")
+    cfg = CollectConfig(out_dir=root / "data", image_size_px=S, workers=1, expert_options=LABELLER)
+    m = collect(cfg, jobs=[cfg.job("static:1", 5.0, 0)], progress=False)
+    return root / "data", m, next(iter(load_shards(m).values()))
+
+
+def _reference(pieces: np.ndarray, y_m: float, alt_m: float, hold_alt_m: float, v_set: float, geom: CandidateGeometry,
+               x_m: float = 10.0) -> np.ndarray:
+    """The expert's own rule (policy.experts.common) for level candidates at the geometry's headings."""
+    psi = geom.headings_rad().double().numpy()
+    d = np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], axis=1)
+    r = max(v_set * geom.radius_time_s, geom.radius_min_m)
+    p = np.array([x_m, y_m, -alt_m])
+    length = np.full(len(psi), r)
+    goal = np.array([max(GOAL_X_M, x_m + r), 0.0, -hold_alt_m])
+    axis = np.array([1.0, 0.0, 0.0])
+
+    def score_of(c):
+        return score_candidates(p, d, length, c, axis, goal, hold_alt_m, ScoreConfig())
+
+    i, *_ = relax_horizon_and_select(pieces, score_of(pieces.min(axis=1)), score_of, FeasibilityConfig())
+    return d[i, :2]
+
+
+def _state(y_m: float, alt_m: float, hold_alt_m: float, v_set: float) -> np.ndarray:
+    return state_features((v_set, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), v_set, alt_m, hold_alt_m, y_m)
+
+
+def test_that_the_decision_on_random_clearances_is_the_experts_rule_with_its_relaxation_and_shorter_horizon():
+    geom = CandidateGeometry()
+    rng = np.random.default_rng(26)
+    cases, relaxed, shortened = [], 0, 0
+    for _ in range(400):
+        scale = rng.choice([1.0, 0.4, 0.15])  # small scales: every candidate blocked, margins relaxed
+        pieces = rng.uniform(-0.5, 3.0, (geom.n_candidates, geom.pieces)) * scale
+        if rng.random() < 0.3:  # late pieces blocked for every candidate: the horizon rule shortens
+            pieces[:, rng.integers(2, geom.pieces):] = rng.uniform(-0.5, 0.1, 1)
+        y, alt, v = rng.uniform(-8, 8), rng.uniform(1.5, 2.5), rng.choice([5.0, 9.0, 13.0, 17.0])
+        cases.append((pieces, y, alt, 2.0, v))
+        whole = pieces.min(axis=1).max()
+        relaxed += whole <= FeasibilityConfig().d_safety_m
+        shortened += whole <= FeasibilityConfig().horizon_margin_m
+    assert relaxed > 50 and shortened > 50  # the cases exercise both rules
+    x_m = 10.0
+    st = torch.from_numpy(np.stack([_state(y, a, h, v) for _, y, a, h, v in cases]))
+    out = decide(torch.from_numpy(np.stack([c[0] for c in cases])).float(), st, geom.headings_rad(), geom,
+                 torch.full((len(cases),), GOAL_X_M - x_m)).numpy()
+    ref = np.stack([_reference(p, y, a, h, v, geom, x_m) for p, y, a, h, v in cases])
+    np.testing.assert_allclose(out, ref, atol=1e-6)
+
+
+def test_that_the_decision_on_a_recorded_flights_candidate_clearances_is_its_label(flight):
+    _, manifest, a = flight
+    geom = CandidateGeometry()
+    cand = np.asarray(a["cand"])
+    assert cand.shape == (len(a["label"]), geom.n_candidates, geom.pieces)
+    assert manifest.shards[0]["files"].keys() >= {"cand", "label"}
+    st, c = torch.from_numpy(np.array(a["state"])), torch.from_numpy(cand.copy())
+    exact = decide(c, st, geom.headings_rad(), geom, torch.from_numpy(GOAL_X_M - np.array(a["meta"][:, 1]))).numpy()
+    np.testing.assert_allclose(exact, a["label"], atol=1e-5)  # every decision of the flight, bit for bit in effect
+    # without x, the goal assumed 30 m ahead: its direction moves by atan(y / D), a score shift
+    # under 0.01 for |y| < 3 m, so only near-ties change (docstring); here fewer than 5 % of them
+    assumed = decide(c, st, geom.headings_rad(), geom).numpy()
+    assert np.mean(np.abs(assumed - a["label"]).max(axis=1) > 1e-5) < 0.05
+
+
+def test_that_the_decision_of_the_mirror_image_is_the_mirror_image_of_the_decision():
+    geom = CandidateGeometry()
+    g = torch.Generator().manual_seed(3)
+    pieces = torch.rand(64, geom.n_candidates, geom.pieces, generator=g) * 1.5 - 0.3
+    pieces[:, geom.n_per_side] = pieces[:, 0]  # the straight-on candidate is on both sides
+    st = torch.from_numpy(np.stack([_state(float(y), 2.0, 2.0, 5.0) for y in np.linspace(-6, 6, 64)]))
+    out = decide(pieces, st, geom.headings_rad(), geom)
+    out_m = decide(mirror_candidates(pieces, geom.n_per_side), st * torch.from_numpy(MIRROR_SIGNS), geom.headings_rad(), geom)
+    torch.testing.assert_close(out_m, out * torch.tensor([1.0, -1.0]), atol=1e-6, rtol=0)
+    assert (out[:, 1].abs() > 0.1).sum() > 10  # the cases include dodges to both sides, not only straight on
+
+
+def test_that_the_clearance_student_gives_unit_velocities_and_refuses_a_cut_state():
+    net = StudentNet(StudentConfig(image_size_px=S, backbone="small_cnn", head="clearance", state_inputs="vel_speed_alt_y")).eval()
+    g = torch.Generator().manual_seed(0)
+    x = (torch.rand(5, 3, S, S, generator=g), torch.rand(5, 3, S, S, generator=g), torch.randn(5, STATE_DIM, generator=g))
+    with torch.no_grad():
+        out = net(*x)
+        raw = net.head_output(*x)
+    assert out.shape == (5, 2) and raw.shape == (5, 16 * 6)
+    torch.testing.assert_close(out.norm(dim=1), torch.ones(5))
+    psi = torch.atan2(out[:, 1], out[:, 0]).abs()
+    assert bool((psi <= 0.75 + 1e-6).all())  # one of the labeller's headings
+    with pytest.raises(ValueError, match="state_dim must be 10"):
+        StudentConfig(head="clearance", state_dim=9)
+
+
+def test_that_a_clearance_student_trains_exports_with_parity_and_a_dataset_without_clearances_is_refused(flight, tmp_path):
+    from policy.export import check_parity, export_onnx, load_student
+    from policy.train import TrainConfig, train
+
+    data, _, a = flight
+    cfg = TrainConfig(dataset_dir=data, out_dir=tmp_path / "run", epochs=2, batch_size=16, max_steps_per_epoch=6,
+                      val_fraction=0.0, num_threads=2,
+                      model=StudentConfig(image_size_px=S, backbone="small_cnn", head="clearance", state_inputs="vel_speed_alt_y"))
+    row = train(cfg, progress=False)
+    assert math.isfinite(row["train_loss"]) and row["train_loss"] > 0
+    model = load_student(tmp_path / "run" / "checkpoint.pt")
+    onnx_path = export_onnx(model, tmp_path / "clear.onnx")
+    n = 16
+    d = np.repeat(np.asarray(a["depth"][:n], np.float32)[:, None], 3, 1)
+    b = np.repeat(np.asarray(a["bem"][:n], np.float32)[:, None], 3, 1)
+    assert check_parity(model, onnx_path, d, b, np.asarray(a["state"][:n], np.float32)) <= 1e-4
+
+    # a dataset whose shards have no candidate clearances: a clear error naming them
+    bare = load_manifest(tmp_path / "bare", S, 8, create=True)
+    w = ShardWriter(S, 8)
+    for i in range(20):
+        w.add(np.asarray(a["depth"][i]), np.asarray(a["bem"][i]), np.asarray(a["state"][i]), np.asarray(a["label"][i]),
+              np.asarray(a["obstacles"][i]), np.asarray(a["meta"][i]))
+    files = w.write(tmp_path / "bare" / ".tmp")
+    bare.commit("static-9_v5_r0", tmp_path / "bare" / ".tmp", len(w), files, {"scene": "static:9", "split": "train"})
+    with pytest.raises(ValueError, match="cand.npy"):
+        train(TrainConfig(dataset_dir=tmp_path / "bare", out_dir=tmp_path / "run2", epochs=1, batch_size=8, val_fraction=0.0,
+                          model=cfg.model), progress=False)
+    assert not (tmp_path / "run2" / "checkpoint.pt").exists()
