@@ -75,6 +75,11 @@ class TrainConfig:
     # step to lr_min at its last (epochs x steps per epoch), as nanoGPT does without the warm-up;
     # a resumed run continues the same curve (lr_at_step). Not in the paper, which gives no schedule.
     lr_min: float | None = None
+    # head="clearance" (session 26): None (default) regresses the clearances with a Huber loss
+    # (about their median); a value q in (0, 1) with the pinball loss of quantile q instead, so
+    # that q < 0.5 predicts low where the frame leaves a clearance uncertain and the decision's
+    # argmax prefers candidates that are surely free (models/README.md, "The clearance head")
+    clearance_quantile: float | None = None
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
@@ -85,6 +90,8 @@ class TrainConfig:
             raise ValueError("penalty_horizon_s must be > 0 and penalty_weight >= 0")
         if not (self.late_weight >= 1.0 and self.late_window_s > 0):
             raise ValueError(f"late_weight must be >= 1 and late_window_s > 0, got {self.late_weight}, {self.late_window_s}")
+        if self.clearance_quantile is not None and not 0.0 < self.clearance_quantile < 1.0:
+            raise ValueError(f"clearance_quantile must be in (0, 1), got {self.clearance_quantile}")
         if self.lr_min is not None and not 0.0 <= self.lr_min <= self.lr:
             raise ValueError(f"lr_min must be in [0, lr = {self.lr}], got {self.lr_min}")
 
@@ -207,7 +214,7 @@ def _device(name: str) -> torch.device:
 
 
 def batch_loss(model: StudentNet, d, b, st, lab, obs, vset, horizon_s: float = 1.0, w_penalty: float = 0.3,
-               amp: bool = False, cand: torch.Tensor | None = None):
+               amp: bool = False, cand: torch.Tensor | None = None, quantile: float | None = None):
     """(total, velocity MSE, penalty) of one batch, in the form the model's head calls for (policy.loss).
     head="clearance": (Huber loss of the clearances, MSE of the decided velocity, 0); ``cand`` its targets."""
     with torch.autocast(device_type=d.device.type, dtype=torch.float16, enabled=amp):
@@ -216,20 +223,26 @@ def batch_loss(model: StudentNet, d, b, st, lab, obs, vset, horizon_s: float = 1
     if model.cfg.head == "clearance":
         if cand is None:
             raise ValueError("head='clearance' needs the candidate clearances (cand) of the batch")
-        return clearance_loss(model, out, st, lab, cand)
+        return clearance_loss(model, out, st, lab, cand, quantile)
     if model.cfg.head == "bins":
         return binned_imitation_loss(out, model.decode_bins(out), model.bin_angles, lab, vset, obs, horizon_s, w_penalty)
     pred = torch.nn.functional.normalize(out, dim=1, eps=1e-6)
     return imitation_loss(pred, lab, vset, obs, horizon_s, w_penalty)
 
 
-def clearance_loss(model: StudentNet, out: torch.Tensor, st, lab, cand: torch.Tensor):
+def clearance_loss(model: StudentNet, out: torch.Tensor, st, lab, cand: torch.Tensor, quantile: float | None = None):
     """(Huber(predicted, clipped target clearances), MSE(decided velocity, label), 0): the
     clearance head learns the clearances; its decision (policy.clearance) has no gradient, and
-    its velocity error is reported as the other heads' is."""
+    its velocity error is reported as the other heads' is. ``quantile``: the pinball loss of
+    that quantile instead of the Huber loss (TrainConfig.clearance_quantile)."""
     lo, hi = CLEARANCE_CLIP_M
     pred = model.clearances(out)
-    loss = F.smooth_l1_loss(pred, cand.clamp(lo, hi), beta=CLEARANCE_HUBER_M)
+    target = cand.clamp(lo, hi)
+    if quantile is None:
+        loss = F.smooth_l1_loss(pred, target, beta=CLEARANCE_HUBER_M)
+    else:
+        e = target - pred
+        loss = torch.maximum(quantile * e, (quantile - 1.0) * e).mean()
     with torch.no_grad():
         vel = ((model.decode_clearance(out, st) - lab) ** 2).sum(dim=1).mean()
     return loss, vel, torch.zeros((), device=out.device)
@@ -274,7 +287,8 @@ def _evaluate(model, data: InMemorySamples, cfg: TrainConfig, device) -> tuple[f
             idx = np.arange(i, min(i + cfg.batch_size, len(data)))
             d, b, st, lab, obs, vset = data.batch(idx, None, device)
             cand = data.candidates(idx, None, device) if model.cfg.head == "clearance" else None
-            t, v, p = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight, cand=cand)
+            t, v, p = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight, cand=cand,
+                                 quantile=cfg.clearance_quantile)
             n = len(idx)
             tot, vel, pen = tot + t.item() * n, vel + v.item() * n, pen + p.item() * n
     return tot / len(data), vel / len(data), pen / len(data)
@@ -385,7 +399,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             cand = tr.candidates(idx, flip, device) if model.cfg.head == "clearance" else None
             for g in opt.param_groups:
                 g["lr"] = lr_at_step(cfg, epoch * n_steps + step, cfg.epochs * n_steps)
-            loss, _, _ = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight, amp, cand)
+            loss, _, _ = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight, amp, cand,
+                                    cfg.clearance_quantile)
             opt.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             scaler.step(opt)

@@ -146,3 +146,17 @@ def test_that_a_clearance_student_trains_exports_with_parity_and_a_dataset_witho
         train(TrainConfig(dataset_dir=tmp_path / "bare", out_dir=tmp_path / "run2", epochs=1, batch_size=8, val_fraction=0.0,
                           model=cfg.model), progress=False)
     assert not (tmp_path / "run2" / "checkpoint.pt").exists()
+
+
+@pytest.mark.parametrize("q", [0.2, 0.5, 0.8])
+def test_that_the_pinball_loss_is_least_at_the_targets_quantile(q):
+    from policy.train import clearance_loss
+
+    net = StudentNet(StudentConfig(image_size_px=S, backbone="small_cnn", head="clearance"))
+    targets = torch.from_numpy(np.random.default_rng(1).uniform(-0.4, 2.9, (200, 16, 6)).astype(np.float32))
+    st = torch.from_numpy(np.stack([_state(0.0, 2.0, 2.0, 5.0)] * 200))
+    lab = torch.tensor([[1.0, 0.0]]).expand(200, 2)
+    grid = np.linspace(-0.5, 3.0, 351)  # 0.01 m steps
+    losses = [clearance_loss(net, torch.full((200, 96), float(c)), st, lab, targets, q)[0].item() for c in grid]
+    # a constant prediction's pinball loss is least at the q-quantile of the targets, to the grid's step
+    assert abs(grid[int(np.argmin(losses))] - float(np.quantile(targets.numpy(), q))) <= 0.011
