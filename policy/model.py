@@ -87,7 +87,7 @@ class StudentConfig:
     state_inputs: str = "full"
     pooling: str = "flatten"  # "flatten": fused tokens in order (B, T·d); "mean": averaged (B, d), sessions 1-4
     positional: bool = True  # learned positional embedding added to each backbone's tokens
-    head: str = "regression"  # "regression" (paper): 2 outputs normalised; "bins": heading classifier (docstring)
+    head: str = "regression"  # "regression" (paper): 2 outputs normalised; "bins": heading classifier; "clearance": candidate clearances (docstring)
     n_bins: int = 23  # head="bins": headings evenly spaced over [-bin_max_rad, bin_max_rad]
     bin_max_rad: float = 1.3  # the xy labeller's cone (policy.experts.sps SPS_PRESETS["student_xy"])
     # head="clearance" (session 26, policy.clearance): the labeller's candidates, n_per_side
