@@ -1,8 +1,9 @@
 """The clearance head's decision: the labeller's own choice rule, in torch, on predicted clearances.
 
 Not in the paper (session 26; models/README.md, "The clearance head"). The paper's student
-regresses the expert's unit velocity. The xy labeller (SPS preset ``student_xy`` on the depth
-frame, ``policy.collect``) decides in two steps: a clearance for each of its C candidate paths
+regresses the expert's unit velocity. The depth labeller (``tools/collect --expert-option
+view=depth --expert-option phi_max_rad=0.75 --expert-option n_per_direction=8``: SPS preset
+``student_xy`` on the depth frame, ``policy.collect``) decides in two steps: a clearance for each of its C candidate paths
 over each of their J pieces (a smooth function of the frame and the velocity), then an argmax
 of its score over the candidates that keep the margin (a discontinuous one: two dodges that
 score within 0.03 of each other swap from one frame to the next; models/README.md, "Why the
@@ -17,7 +18,8 @@ about the course axis, with their weights and margins (the labeller's defaults, 
 ``ScoreConfig`` and ``FeasibilityConfig``). What the student cannot know, it assumes:
 - the distance to the goal along the course (x is not a state feature): ``goal_dist_m``
   (30 m, the middle of the 60 m course; the goal term's weight is 0.2 and its direction moves
-  by atan(y / D), so this shifts the scores by less than 0.01 for |y| < 3 m);
+  by atan(y / D): for |y| < 3 m the differences between candidates' scores change by less
+  than 0.01 while the goal is 18 m or more ahead, and by about 0.03 in the last 8 m);
 - the candidates' look-ahead is the labeller's sphere, r = max(v_set · 1 s, 8 m), from v_set
   (state feature 7), the lateral offset y from feature 9, the altitude error from feature 8.
 Given the labeller's recorded clearances and the true distance to the goal it returns the
@@ -72,8 +74,8 @@ class CandidateGeometry:
 
 
 def mirror_candidates(t: Tensor, n_per_side: int) -> Tensor:
-    """(..., C, ...) candidate-major tensor of the mirror-image flight (y -> -y): the right and
-    left halves swap (dim 1, the candidate axis)."""
+    """(B, C, ...) candidates of the mirror-image flight (y -> -y): the right and left halves of
+    dim 1 swap."""
     return torch.cat([t[:, n_per_side:], t[:, :n_per_side]], dim=1)
 
 
@@ -83,6 +85,8 @@ def decide(pieces: Tensor, state: Tensor, headings: Tensor, geom: CandidateGeome
 
     ``goal_dist_m`` (B,): the distance from the vehicle to the goal along x where it is known
     (tests); None: ``geom.goal_dist_m``."""
+    if not torch.jit.is_tracing() and (pieces.ndim != 3 or pieces.shape[1] != len(headings)):
+        raise ValueError(f"pieces must be (B, {len(headings)}, J), one row per candidate heading, got {tuple(pieces.shape)}")
     v_set = state[:, 7] * 10.0
     y = state[:, 9] * COURSE_HALF_WIDTH_M
     alt_err = state[:, 8] * 5.0  # hold altitude - altitude, m
@@ -96,8 +100,6 @@ def decide(pieces: Tensor, state: Tensor, headings: Tensor, geom: CandidateGeome
     kappa = torch.where(headings.abs() > 1e-6, _SCORE.turn_factor, 1.0)
     y_off = alt_err.abs()[:, None] / _SCORE.vertical_norm_m
     base = _SCORE.w_goal * s_goal + _SCORE.w_x_offset * (1.0 - x_off) - _SCORE.w_y_offset * kappa[None] * y_off
-    if _SCORE.w_continuity:
-        raise NotImplementedError("the clearance head's decision has no continuity term (the labeller has none)")
 
     # the horizon: the whole path if some candidate keeps horizon_margin_m over it, else the
     # longest first k < J pieces that some candidate keeps it over (k = 1 when none does)
@@ -109,11 +111,19 @@ def decide(pieces: Tensor, state: Tensor, headings: Tensor, geom: CandidateGeome
     k = torch.clamp(ok.sum(dim=1), min=1) if _FEAS.relax_horizon else torch.full_like(ok[:, 0], cum.shape[2])
     clear = torch.gather(cum, 2, (k - 1)[:, None, None].expand(-1, cum.shape[1], 1))[:, :, 0]  # (B, C)
 
-    # the margin: d_safety_m, relaxed in relax_step_m steps until some candidate keeps it
-    best = clear.max(dim=1, keepdim=True).values  # (B, 1)
-    steps = torch.clamp(torch.floor((_FEAS.d_safety_m - best) / _FEAS.relax_step_m) + 1.0, min=0.0)
-    margin = _FEAS.d_safety_m - steps * _FEAS.relax_step_m
-    feasible = (clear > margin) | (clear >= best)  # the second: rounding at a step's edge
+    # the margin: d_safety_m, relaxed in relax_step_m steps until some candidate keeps it. As
+    # relax_and_select's loop: from k0 = floor((d - best) / step) - 1 (at least 0) on, one more
+    # step while best <= d - k step, the margins in float64 as the expert's (never more than
+    # three steps past k0); its fallback after max_relax_steps (best below -19.5 m) is not
+    # reproduced: the training targets lie in CLEARANCE_CLIP_M
+    best = clear.max(dim=1, keepdim=True).values.double()  # (B, 1)
+    d, step = _FEAS.d_safety_m, _FEAS.relax_step_m
+    k0 = torch.clamp(torch.floor((d - best) / step) - 1.0, min=0.0)
+    k_relax = k0
+    for j in range(4):
+        k_relax = k_relax + (best <= d - (k0 + j) * step).double()
+    margin = d - k_relax * step
+    feasible = clear.double() > margin  # (B, C)
     score = base + _SCORE.w_safety * torch.clamp(clear / _SCORE.safety_norm_m, 0.0, 1.0)
     i = torch.argmax(torch.where(feasible, score, torch.full_like(score, -1e9)), dim=1)  # (B,) first of equals
     psi = headings[i]

@@ -274,7 +274,7 @@ class StudentNet(nn.Module):
 
     def clearances(self, out: Tensor) -> Tensor:
         """(B, C·J) head output -> (B, C, J) predicted candidate clearances, m (head="clearance")."""
-        return out.reshape(out.shape[0], self.cfg.cand_per_side * 2, self.cfg.cand_pieces)
+        return out.reshape(out.shape[0], self.cfg.candidates().n_candidates, self.cfg.cand_pieces)
 
     def decode_clearance(self, out: Tensor, state: Tensor) -> Tensor:
         """(B, C·J) predicted clearances -> unit xy (B, 2): the labeller's choice rule
@@ -295,7 +295,7 @@ class StudentNet(nn.Module):
         return torch.stack([torch.cos(heading), torch.sin(heading)], dim=1)
 
     def head_output(self, depth: Tensor, bem: Tensor, state: Tensor) -> Tensor:
-        """The head's raw output: (B, 2) before normalising, or (B, n_bins) logits."""
+        """The head's raw output: (B, 2) before normalising, (B, n_bins) logits, or (B, C·J) clearances."""
         s = self.cfg.image_size_px
         for name, t in (() if torch.jit.is_tracing() else (("depth", depth), ("bem", bem))):
             if t.ndim != 4 or tuple(t.shape[1:]) != (3, s, s):

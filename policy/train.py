@@ -92,6 +92,8 @@ class TrainConfig:
             raise ValueError(f"late_weight must be >= 1 and late_window_s > 0, got {self.late_weight}, {self.late_window_s}")
         if self.clearance_quantile is not None and not 0.0 < self.clearance_quantile < 1.0:
             raise ValueError(f"clearance_quantile must be in (0, 1), got {self.clearance_quantile}")
+        if self.clearance_quantile is not None and self.model.head != "clearance":
+            raise ValueError(f"clearance_quantile is for head='clearance', not head={self.model.head!r}")
         if self.lr_min is not None and not 0.0 <= self.lr_min <= self.lr:
             raise ValueError(f"lr_min must be in [0, lr = {self.lr}], got {self.lr_min}")
 
@@ -158,7 +160,9 @@ class InMemorySamples:
         self.state = np.ascontiguousarray(cat("state")[:, :state_dim])
         self.label, self.obstacles, self.meta = cat("label"), cat("obstacles"), cat("meta")
         # the labeller's candidate clearances (N, C, J), where every shard has them (head="clearance")
-        self.cand = cat("cand") if shards and all("cand" in s for s in shards.values()) else None
+        # (a shard of no samples has no cand.npy: policy.dataset.ShardWriter.write)
+        has = [s for s in shards.values() if len(s["label"])]
+        self.cand = np.concatenate([s["cand"] for s in has]) if has and all("cand" in s for s in has) else None
         self.history_frames = history_frames
         rows, start = [], 0
         for name, s in shards.items():
@@ -216,7 +220,8 @@ def _device(name: str) -> torch.device:
 def batch_loss(model: StudentNet, d, b, st, lab, obs, vset, horizon_s: float = 1.0, w_penalty: float = 0.3,
                amp: bool = False, cand: torch.Tensor | None = None, quantile: float | None = None):
     """(total, velocity MSE, penalty) of one batch, in the form the model's head calls for (policy.loss).
-    head="clearance": (Huber loss of the clearances, MSE of the decided velocity, 0); ``cand`` its targets."""
+    head="clearance": (the clearances' Huber loss, or with ``quantile`` their pinball loss; the
+    MSE of the decided velocity; 0), ``cand`` the targets (:func:`clearance_loss`)."""
     with torch.autocast(device_type=d.device.type, dtype=torch.float16, enabled=amp):
         out = model.head_output(d, b, st)
     out = out.float()
@@ -246,6 +251,31 @@ def clearance_loss(model: StudentNet, out: torch.Tensor, st, lab, cand: torch.Te
     with torch.no_grad():
         vel = ((model.decode_clearance(out, st) - lab) ** 2).sum(dim=1).mean()
     return loss, vel, torch.zeros((), device=out.device)
+
+
+def check_clearance_data(shards: list[dict], model: StudentConfig, *samples: "InMemorySamples") -> None:
+    """head="clearance": every sample set has candidate clearances of the model's shape, and
+    every shard was labelled by the labeller whose rule ``policy.clearance.decide`` makes: SPS
+    in xy with the model's cone and samples and no other option than the view."""
+    geom = model.candidates()
+    for data in samples:
+        if len(data) == 0:
+            continue
+        if data.cand is None:
+            raise ValueError("head='clearance' needs the labeller's candidate clearances (cand.npy) in every shard; "
+                             "this dataset has shards without them (collected before session 26?): collect a new one")
+        if data.cand.shape[1:] != (geom.n_candidates, geom.pieces):
+            raise ValueError(f"the dataset's candidate clearances are {data.cand.shape[1:]} per sample; the model's "
+                             f"head expects ({geom.n_candidates}, {geom.pieces}) (cand_per_side, cand_pieces)")
+    for s in shards:
+        opts = dict(s.get("expert_options", {}))
+        phi, n = opts.pop("phi_max_rad", 1.3), opts.pop("n_per_direction", 12)  # SPS_PRESETS["student_xy"]
+        opts.pop("view", None), opts.pop("view_memory_s", None)  # which obstacles it sees, not how it decides
+        if (s.get("policy"), s.get("expert_directions")) != ("sps", "xy") or opts or \
+                not math.isclose(float(phi), geom.phi_max_rad) or int(n) != geom.n_per_side:
+            raise ValueError(f"shard {s['name']}: labelled by {s.get('policy')!r} ({s.get('expert_directions')!r}, options "
+                             f"{s.get('expert_options', {})}), but head='clearance' decides as SPS in xy with "
+                             f"phi_max_rad={geom.phi_max_rad} and n_per_direction={geom.n_per_side} and no other option")
 
 
 def init_from_checkpoint(model: StudentNet, path: Path) -> tuple[int, int]:
@@ -327,7 +357,8 @@ def _plot(metrics_csv: Path, png: Path) -> None:
     if df.val_loss.notna().any():
         ax.plot(df.epoch, df.val_loss, "s-", label="validation")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("0.7 imitation + 0.3 penalty")  # imitation: MSE (regression) or cross-entropy (bins)
+    # imitation: MSE (regression) or cross-entropy (bins); head="clearance": the clearances' loss alone
+    ax.set_ylabel("training loss (0.7 imitation + 0.3 penalty)")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -355,6 +386,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
     va = InMemorySamples({n: shards[n] for n in val_names if n in shards}, cfg.model.state_dim, *hist)
     if len(tr) == 0:
         raise ValueError(f"{cfg.dataset_dir}: no usable training samples")
+    if cfg.model.head == "clearance":
+        check_clearance_data(manifest.shards, cfg.model, tr, va)
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     model = StudentNet(cfg.model).to(device)

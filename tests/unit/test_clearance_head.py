@@ -160,3 +160,39 @@ def test_that_the_pinball_loss_is_least_at_the_targets_quantile(q):
     losses = [clearance_loss(net, torch.full((200, 96), float(c)), st, lab, targets, q)[0].item() for c in grid]
     # a constant prediction's pinball loss is least at the q-quantile of the targets, to the grid's step
     assert abs(grid[int(np.argmin(losses))] - float(np.quantile(targets.numpy(), q))) <= 0.011
+
+
+def test_that_the_margin_relaxes_as_the_experts_loop_does_at_a_steps_edge():
+    """A best clearance of float32(0.1), a hair above the margin 0.1 of two relaxation steps: the
+    expert stops there, so the nearer-to-goal candidate at 0.05 m stays infeasible."""
+    geom = CandidateGeometry()
+    pieces = np.full((geom.n_candidates, geom.pieces), -0.3)
+    pieces[geom.n_per_side - 1] = np.float32(0.1)  # the widest right dodge keeps 0.1 m
+    pieces[0] = pieces[geom.n_per_side] = 0.05  # straight on: better score, 0.05 m
+    ref = _reference(pieces.astype(np.float32).astype(np.float64), 0.0, 2.0, 2.0, 5.0, geom)
+    st = torch.from_numpy(_state(0.0, 2.0, 2.0, 5.0)[None])
+    out = decide(torch.from_numpy(pieces[None].astype(np.float32)), st, geom.headings_rad(), geom,
+                 torch.full((1,), GOAL_X_M - 10.0)).numpy()[0]
+    np.testing.assert_allclose(out, ref, atol=1e-6)
+    assert ref[1] > 0.5  # the expert dodged to the 0.1 m candidate, not straight on
+
+
+def test_that_clearance_training_refuses_another_labellers_data_and_a_quantile_for_another_head(flight, tmp_path):
+    import json
+    import shutil
+
+    from policy.train import TrainConfig, train
+
+    data, _, _ = flight
+    other = tmp_path / "other"
+    shutil.copytree(data, other)
+    doc = json.loads((other / "manifest.json").read_text())
+    doc["shards"][0]["expert_options"] = {"n_per_direction": 8, "view": "depth"}  # the 1.3 rad cone of student_xy
+    (other / "manifest.json").write_text(json.dumps(doc))
+    model = StudentConfig(image_size_px=S, backbone="small_cnn", head="clearance")
+    with pytest.raises(ValueError, match="phi_max_rad=0.75"):
+        train(TrainConfig(dataset_dir=other, out_dir=tmp_path / "run", epochs=1, val_fraction=0.0, model=model), progress=False)
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
+    with pytest.raises(ValueError, match="clearance_quantile is for head='clearance'"):
+        TrainConfig(dataset_dir=data, out_dir=tmp_path / "r", clearance_quantile=0.25,
+                    model=StudentConfig(image_size_px=S, head="bins"))
