@@ -17,9 +17,9 @@ from them, inside the exported graph, so the ONNX output is the same unit xy vel
 about the course axis, with their weights and margins (the labeller's defaults, read from
 ``ScoreConfig`` and ``FeasibilityConfig``). What the student cannot know, it assumes:
 - the distance to the goal along the course (x is not a state feature): ``goal_dist_m``
-  (30 m, the middle of the 60 m course; the goal term's weight is 0.2 and its direction moves
-  by atan(y / D): for |y| < 3 m the differences between candidates' scores change by less
-  than 0.01 while the goal is 18 m or more ahead, and by about 0.03 in the last 8 m);
+  (30 m, the middle of the 60 m course). The goal term has weight 0.2 and its direction is off
+  by atan(y / D) - atan(y / 30 m), so near the centre line and away from the goal only
+  near-ties between candidates change; the error grows over the course's last metres;
 - the candidates' look-ahead is the labeller's sphere, r = max(v_set · 1 s, 8 m), from v_set
   (state feature 7), the lateral offset y from feature 9, the altitude error from feature 8.
 Given the labeller's recorded clearances and the true distance to the goal it returns the
@@ -34,15 +34,17 @@ import torch
 from torch import Tensor
 
 from policy.experts.common import FeasibilityConfig, ScoreConfig
-from policy.features import COURSE_HALF_WIDTH_M
+from policy.experts.sps import SPS_PRESETS, SpsConfig
+from policy.features import ALT_ERR_NORM_M, COURSE_HALF_WIDTH_M, SPEED_NORM_M_S
 
 __all__ = ["CandidateGeometry", "decide", "mirror_candidates", "CLEARANCE_CLIP_M"]
 
-# targets are clipped to this range (m): the labeller's clearances lie in about [-0.3, 3.05]
+# targets are clipped to this range (m): on a first collected flight the labeller's clearances lay in [-0.24, 3.05]
 # (its broad phase saturates them), the score saturates at ScoreConfig.safety_norm_m = 2 m and
 # the margins that decide are 0.5 m and below
 CLEARANCE_CLIP_M = (-0.5, 3.0)
 _FEAS, _SCORE = FeasibilityConfig(), ScoreConfig()
+LABELLER_PRESET = SPS_PRESETS["student_xy"]  # the labeller's SPS preset (policy.collect), before --expert-option
 
 
 @dataclass(frozen=True)
@@ -55,8 +57,8 @@ class CandidateGeometry:
     n_per_side: int = 8
     phi_max_rad: float = 0.75
     pieces: int = _FEAS.path_samples
-    radius_time_s: float = 1.0  # SPS preset student_xy
-    radius_min_m: float = 8.0
+    radius_time_s: float = LABELLER_PRESET["radius_time_s"]  # its sphere: r = max(v_set · this, radius_min_m)
+    radius_min_m: float = SpsConfig().radius_min_m
     goal_dist_m: float = 30.0
 
     def __post_init__(self) -> None:
@@ -87,9 +89,9 @@ def decide(pieces: Tensor, state: Tensor, headings: Tensor, geom: CandidateGeome
     (tests); None: ``geom.goal_dist_m``."""
     if not torch.jit.is_tracing() and (pieces.ndim != 3 or pieces.shape[1] != len(headings)):
         raise ValueError(f"pieces must be (B, {len(headings)}, J), one row per candidate heading, got {tuple(pieces.shape)}")
-    v_set = state[:, 7] * 10.0
+    v_set = state[:, 7] * SPEED_NORM_M_S  # policy.features.state_features, inverted
     y = state[:, 9] * COURSE_HALF_WIDTH_M
-    alt_err = state[:, 8] * 5.0  # hold altitude - altitude, m
+    alt_err = state[:, 8] * ALT_ERR_NORM_M  # hold altitude - altitude, m
     r = torch.clamp(v_set * geom.radius_time_s, min=geom.radius_min_m)  # (B,)
     gx = torch.full_like(r, geom.goal_dist_m) if goal_dist_m is None else goal_dist_m
     gx = torch.maximum(gx, r)

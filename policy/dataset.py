@@ -136,7 +136,7 @@ class ShardWriter:
             raise DatasetError(f"obstacles must be ({k}, 5), got {obstacles.shape}")
         if state.shape != (STATE_DIM,):
             raise DatasetError(f"state must be ({STATE_DIM},) (policy.features.state_features), got {state.shape}")
-        if (cand is None) != (not self.rows["cand"]) and len(self):
+        if len(self) and (cand is not None) != bool(self.rows["cand"]):
             raise DatasetError("cand (candidate clearances) must be given for every sample of a flight or for none")
         if cand is not None:
             if cand.ndim != 2 or (self.rows["cand"] and cand.shape != self.rows["cand"][0].shape):

@@ -72,9 +72,9 @@ class StudentEnsemble(nn.Module):
         n = depth.shape[0]
         if self.mirror:  # one batch of 2B: the inputs, then their mirror images
             depth, bem, state = (torch.cat([x, xm]) for x, xm in zip((depth, bem, state), mirror_inputs(depth, bem, state)))
-        bins = self.cfg.head == "bins"
         if self.cfg.head == "clearance":  # the mean of the predicted clearances, then one decision
             return self._decide_clearance(depth, bem, state, n)
+        bins = self.cfg.head == "bins"
         total = 0
         for m in self.members:
             out = m.head_output(depth, bem, state)  # (B or 2B, n_bins) logits or (.., 2)

@@ -26,10 +26,12 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["STATE_DIM", "COURSE_HALF_WIDTH_M", "MIRROR_SIGNS", "state_features"]
+__all__ = ["STATE_DIM", "COURSE_HALF_WIDTH_M", "SPEED_NORM_M_S", "ALT_ERR_NORM_M", "MIRROR_SIGNS", "state_features"]
 
 STATE_DIM = 10
 COURSE_HALF_WIDTH_M = 10.0  # sitl.world.scene.CourseBox: y in [-10, 10] m
+SPEED_NORM_M_S = 10.0  # feature 7 = v_set / this
+ALT_ERR_NORM_M = 5.0  # feature 8 = (hold altitude - altitude) / this
 # Each feature's sign in the mirror-image flight (y -> -y about the x-z plane): velocity y,
 # quaternion x and z ((w, x, y, z) -> (w, -x, y, -z)) and course y flip; the training's
 # left/right augmentation multiplies by this (policy.train), so a new feature states it here.
@@ -46,7 +48,7 @@ def state_features(vel_ned_m_s: Sequence[float], q_frd_to_ned: Sequence[float], 
     out = np.empty(STATE_DIM, dtype=np.float32)
     out[0:3] = np.asarray(vel_ned_m_s, dtype=np.float64) / v_set_m_s
     out[3:7] = q
-    out[7] = v_set_m_s / 10.0
-    out[8] = (hold_alt_m - alt_m) / 5.0
+    out[7] = v_set_m_s / SPEED_NORM_M_S
+    out[8] = (hold_alt_m - alt_m) / ALT_ERR_NORM_M
     out[9] = course_y_m / COURSE_HALF_WIDTH_M
     return out

@@ -227,8 +227,9 @@ class StudentNet(nn.Module):
         self.head = nn.Sequential(nn.Linear(cfg.fused_dim + cfg.state_hidden, cfg.head_hidden), nn.ReLU(),
                                   nn.Linear(cfg.head_hidden, cfg.head_outputs))
         self.register_buffer("bin_angles", cfg.bin_angles_rad(), persistent=False)
-        if cfg.head == "clearance":
-            self.register_buffer("cand_headings", cfg.candidates().headings_rad(), persistent=False)
+        self.cand_geom = cfg.candidates() if cfg.head == "clearance" else None
+        if self.cand_geom is not None:
+            self.register_buffer("cand_headings", self.cand_geom.headings_rad(), persistent=False)
 
     @property
     def variant(self) -> str:
@@ -274,14 +275,14 @@ class StudentNet(nn.Module):
 
     def clearances(self, out: Tensor) -> Tensor:
         """(B, C·J) head output -> (B, C, J) predicted candidate clearances, m (head="clearance")."""
-        return out.reshape(out.shape[0], self.cfg.candidates().n_candidates, self.cfg.cand_pieces)
+        return out.reshape(out.shape[0], self.cand_geom.n_candidates, self.cand_geom.pieces)
 
     def decode_clearance(self, out: Tensor, state: Tensor) -> Tensor:
         """(B, C·J) predicted clearances -> unit xy (B, 2): the labeller's choice rule
         (policy.clearance.decide) on them."""
         from policy.clearance import decide
 
-        return decide(self.clearances(out), state, self.cand_headings, self.cfg.candidates())
+        return decide(self.clearances(out), state, self.cand_headings, self.cand_geom)
 
     def decode_bins(self, logits: Tensor) -> Tensor:
         """(B, n_bins) logits -> unit xy (B, 2): the most likely bin's heading, refined by the

@@ -33,7 +33,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from policy.clearance import CLEARANCE_CLIP_M, mirror_candidates
+from policy.clearance import CLEARANCE_CLIP_M, LABELLER_PRESET, mirror_candidates
 from policy.dataset import load_manifest, load_shards
 from policy.features import STATE_DIM
 from policy.history import lag_indices
@@ -98,6 +98,8 @@ class TrainConfig:
             raise ValueError(f"lr_min must be in [0, lr = {self.lr}], got {self.lr_min}")
 
 
+NO_CLEARANCES = ("head='clearance' needs the labeller's candidate clearances (cand.npy) in every shard; this "
+                 "dataset has shards without them (collected before session 26?): collect a new one")
 CLEARANCE_HUBER_M = 0.1  # head="clearance": the Huber loss is quadratic below 0.1 m of error (a margin step is 0.2 m)
 
 PRESETS = {
@@ -202,8 +204,7 @@ class InMemorySamples:
     def candidates(self, idx: np.ndarray, flip: np.ndarray | None, device: torch.device) -> torch.Tensor:
         """(B, C, J) targets of head="clearance", mirrored where ``flip`` is (the same flip as :meth:`batch`)."""
         if self.cand is None:
-            raise ValueError("head='clearance' needs the labeller's candidate clearances (cand.npy) in every shard; "
-                             "this dataset has shards without them (collected before session 26?): collect a new one")
+            raise ValueError(NO_CLEARANCES)
         c = torch.from_numpy(self.cand[idx].astype(np.float32))
         if flip is not None and flip.any():
             f = torch.from_numpy(flip)
@@ -262,14 +263,14 @@ def check_clearance_data(shards: list[dict], model: StudentConfig, *samples: "In
         if len(data) == 0:
             continue
         if data.cand is None:
-            raise ValueError("head='clearance' needs the labeller's candidate clearances (cand.npy) in every shard; "
-                             "this dataset has shards without them (collected before session 26?): collect a new one")
+            raise ValueError(NO_CLEARANCES)
         if data.cand.shape[1:] != (geom.n_candidates, geom.pieces):
             raise ValueError(f"the dataset's candidate clearances are {data.cand.shape[1:]} per sample; the model's "
                              f"head expects ({geom.n_candidates}, {geom.pieces}) (cand_per_side, cand_pieces)")
     for s in shards:
         opts = dict(s.get("expert_options", {}))
-        phi, n = opts.pop("phi_max_rad", 1.3), opts.pop("n_per_direction", 12)  # SPS_PRESETS["student_xy"]
+        phi = opts.pop("phi_max_rad", LABELLER_PRESET["phi_max_rad"])
+        n = opts.pop("n_per_direction", LABELLER_PRESET["n_per_direction"])
         opts.pop("view", None), opts.pop("view_memory_s", None)  # which obstacles it sees, not how it decides
         if (s.get("policy"), s.get("expert_directions")) != ("sps", "xy") or opts or \
                 not math.isclose(float(phi), geom.phi_max_rad) or int(n) != geom.n_per_side:

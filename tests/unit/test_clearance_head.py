@@ -84,8 +84,8 @@ def test_that_the_decision_on_a_recorded_flights_candidate_clearances_is_its_lab
     st, c = torch.from_numpy(np.array(a["state"])), torch.from_numpy(cand.copy())
     exact = decide(c, st, geom.headings_rad(), geom, torch.from_numpy(GOAL_X_M - np.array(a["meta"][:, 1]))).numpy()
     np.testing.assert_allclose(exact, a["label"], atol=1e-5)  # every decision of the flight, bit for bit in effect
-    # without x, the goal assumed 30 m ahead: its direction moves by atan(y / D), a score shift
-    # under 0.01 for |y| < 3 m, so only near-ties change (docstring); here fewer than 5 % of them
+    # without x, the goal assumed 30 m ahead: its direction is off by atan(y / D) - atan(y / 30 m),
+    # so only near-ties change (docstring); here fewer than 5 % of the decisions
     assumed = decide(c, st, geom.headings_rad(), geom).numpy()
     assert np.mean(np.abs(assumed - a["label"]).max(axis=1) > 1e-5) < 0.05
 
