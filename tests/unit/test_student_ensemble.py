@@ -114,3 +114,24 @@ def test_that_tools_export_writes_an_ensemble_with_its_mirror_that_the_runtime_f
     r = subprocess.run([sys.executable, str(ROOT / "tools" / "export"), "--checkpoint", str(tmp_path / "fusion.pt"),
                         "--checkpoint", str(tmp_path / "missing.pt"), "--out", str(bad)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "missing.pt" in r.stderr and not bad.exists()
+
+
+def test_that_an_export_failing_its_parity_check_leaves_the_model_already_at_out_as_it_was(tmp_path):
+    import importlib.machinery
+    import importlib.util
+
+    loader = importlib.machinery.SourceFileLoader("export_tool", str(ROOT / "tools" / "export"))
+    tool = importlib.util.module_from_spec(importlib.util.spec_from_loader("export_tool", loader))
+    loader.exec_module(tool)
+    n = _net(0)
+    torch.save({"model": n.state_dict(), "model_config": n.cfg.to_dict()}, tmp_path / "a.pt")
+    out = tmp_path / "model.onnx"
+    assert tool.main([tmp_path / "a.pt"], out, None) == 0
+    good = out.read_bytes()
+    # the same export against a tolerance no parity can meet: refused, the file and folder untouched
+    assert tool.main([tmp_path / "a.pt"], out, None, mirror=True, tolerance=-1.0) == 1
+    assert out.read_bytes() == good
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pt", "model.onnx"]
+    # and with a tolerance it meets, the new graph (here: with the mirror) replaces it
+    assert tool.main([tmp_path / "a.pt"], out, None, mirror=True) == 0
+    assert out.read_bytes() != good
