@@ -37,7 +37,7 @@ from policy.experts.common import FeasibilityConfig, ScoreConfig
 from policy.experts.sps import SPS_PRESETS, SpsConfig
 from policy.features import ALT_ERR_NORM_M, COURSE_HALF_WIDTH_M, SPEED_NORM_M_S
 
-__all__ = ["CandidateGeometry", "decide", "mirror_candidates", "CLEARANCE_CLIP_M"]
+__all__ = ["CandidateGeometry", "decide", "decide_index", "blocked_share", "mirror_candidates", "CLEARANCE_CLIP_M"]
 
 # targets are clipped to this range (m): on a first collected flight the labeller's clearances lay in [-0.24, 3.05]
 # (its broad phase saturates them), the score saturates at ScoreConfig.safety_norm_m = 2 m and
@@ -87,6 +87,21 @@ def decide(pieces: Tensor, state: Tensor, headings: Tensor, geom: CandidateGeome
 
     ``goal_dist_m`` (B,): the distance from the vehicle to the goal along x where it is known
     (tests); None: ``geom.goal_dist_m``."""
+    psi = headings[decide_index(pieces, state, headings, geom, goal_dist_m)]
+    return torch.stack([torch.cos(psi), torch.sin(psi)], dim=1)
+
+
+def blocked_share(chosen: Tensor, true_pieces: Tensor) -> float:
+    """The share of samples whose ``chosen`` (B,) candidate has a true clearance (B, C, J) at or
+    below 0 m on some piece: a decision that flies into an obstacle (training's
+    ``val_chosen_blocked``, models/README.md)."""
+    worst = true_pieces.min(dim=2).values.gather(1, chosen[:, None])[:, 0]  # (B,)
+    return float((worst <= 0.0).double().mean()) if len(worst) else math.nan
+
+
+def decide_index(pieces: Tensor, state: Tensor, headings: Tensor, geom: CandidateGeometry,
+                 goal_dist_m: Tensor | None = None) -> Tensor:
+    """:func:`decide`'s choice as the candidate's index (B,), int64."""
     if not torch.jit.is_tracing() and (pieces.ndim != 3 or pieces.shape[1] != len(headings)):
         raise ValueError(f"pieces must be (B, {len(headings)}, J), one row per candidate heading, got {tuple(pieces.shape)}")
     v_set = state[:, 7] * SPEED_NORM_M_S  # policy.features.state_features, inverted
@@ -127,6 +142,4 @@ def decide(pieces: Tensor, state: Tensor, headings: Tensor, geom: CandidateGeome
     margin = d - k_relax * step
     feasible = clear.double() > margin  # (B, C)
     score = base + _SCORE.w_safety * torch.clamp(clear / _SCORE.safety_norm_m, 0.0, 1.0)
-    i = torch.argmax(torch.where(feasible, score, torch.full_like(score, -1e9)), dim=1)  # (B,) first of equals
-    psi = headings[i]
-    return torch.stack([torch.cos(psi), torch.sin(psi)], dim=1)
+    return torch.argmax(torch.where(feasible, score, torch.full_like(score, -1e9)), dim=1)  # (B,) first of equals

@@ -53,7 +53,8 @@ from torchvision.models import mobilenet_v3_small
 
 from policy.features import MIRROR_SIGNS, STATE_DIM
 
-__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "BACKBONES", "make_backbone", "load_backbone_weights",
+__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "BACKBONES", "BACKBONE_STRIDE_PX", "make_backbone",
+           "load_backbone_weights",
            "mirror_inputs"]
 
 VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
@@ -61,8 +62,13 @@ HEADS = ("regression", "bins", "clearance")
 STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8), "speed_alt_y": (7, 8, 9),
                 "vel_speed_alt_y": (0, 1, 2, 7, 8, 9)}  # feature indices kept
 BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
-# feature extractors (StudentConfig.backbone) -> channels of their last feature map (stride 32)
-BACKBONES = {"mobilenet_v3_small": BACKBONE_CHANNELS, "small_cnn": 64}
+# feature extractors (StudentConfig.backbone) -> channels of their last feature map
+BACKBONES = {"mobilenet_v3_small": BACKBONE_CHANNELS, "small_cnn": 64, "small_cnn_s16": 64}
+# ... and its stride: one token per stride x stride pixels. "small_cnn_s16" (session 27) is the
+# small CNN with its last layer at stride 1, so a 96 px frame gives 6 x 6 tokens instead of 3 x 3
+# (each 14° of the 86° view wide, not 29°): a finer grid for heads that must place an obstacle
+# to within a candidate heading (models/README.md, "A finer token grid")
+BACKBONE_STRIDE_PX = {"mobilenet_v3_small": 32, "small_cnn": 32, "small_cnn_s16": 16}
 
 
 @dataclass(frozen=True)
@@ -100,6 +106,7 @@ class StudentConfig:
     # (16, 32, 64, 64, 64 channels), the same stride 32 and token grid, 98 k parameters against
     # the MobileNet's 927 k: not the paper's network, a fast stand-in for studies on a CPU (session 8:
     # models/README.md, "Why the student stays far from the expert"). No ImageNet weights.
+    # "small_cnn_s16": the same with its last layer at stride 1 (stride 16, 4x the tokens).
     backbone: str = "mobilenet_v3_small"
     # frame history (not in the paper; policy.history): 1 = one frame repeated to the three
     # input channels (the paper); 3 = the frames now, history_step_s and 2·history_step_s ago
@@ -141,7 +148,7 @@ class StudentConfig:
 
     @property
     def n_tokens(self) -> int:
-        return (self.image_size_px // 32) ** 2
+        return (self.image_size_px // BACKBONE_STRIDE_PX[self.backbone]) ** 2
 
     @property
     def head_outputs(self) -> int:
@@ -197,12 +204,13 @@ def mirror_inputs(depth: Tensor, bem: Tensor, state: Tensor) -> tuple[Tensor, Te
 
 
 def make_backbone(name: str) -> nn.Module:
-    """(B,3,H,W) -> (B, BACKBONES[name], H/32, W/32)."""
+    """(B,3,H,W) -> (B, BACKBONES[name], H/s, W/s), s = BACKBONE_STRIDE_PX[name]."""
     if name == "mobilenet_v3_small":
         return mobilenet_v3_small(weights=None).features
     layers, c_in = [], 3
-    for c_out in (16, 32, 64, 64, BACKBONES["small_cnn"]):
-        layers += [nn.Conv2d(c_in, c_out, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+    strides = (2, 2, 2, 2, 2 if BACKBONE_STRIDE_PX[name] == 32 else 1)
+    for c_out, stride in zip((16, 32, 64, 64, BACKBONES[name]), strides):
+        layers += [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
         c_in = c_out
     return nn.Sequential(*layers)
 

@@ -33,7 +33,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from policy.clearance import CLEARANCE_CLIP_M, LABELLER_PRESET, mirror_candidates
+from policy.clearance import CLEARANCE_CLIP_M, LABELLER_PRESET, blocked_share, decide_index, mirror_candidates
 from policy.dataset import load_manifest, load_shards
 from policy.features import STATE_DIM
 from policy.history import lag_indices
@@ -219,13 +219,16 @@ def _device(name: str) -> torch.device:
 
 
 def batch_loss(model: StudentNet, d, b, st, lab, obs, vset, horizon_s: float = 1.0, w_penalty: float = 0.3,
-               amp: bool = False, cand: torch.Tensor | None = None, quantile: float | None = None):
+               amp: bool = False, cand: torch.Tensor | None = None, quantile: float | None = None,
+               out: torch.Tensor | None = None):
     """(total, velocity MSE, penalty) of one batch, in the form the model's head calls for (policy.loss).
     head="clearance": (the clearances' Huber loss, or with ``quantile`` their pinball loss; the
-    MSE of the decided velocity; 0), ``cand`` the targets (:func:`clearance_loss`)."""
-    with torch.autocast(device_type=d.device.type, dtype=torch.float16, enabled=amp):
-        out = model.head_output(d, b, st)
-    out = out.float()
+    MSE of the decided velocity; 0), ``cand`` the targets (:func:`clearance_loss`). ``out``:
+    the head's output for these inputs where the caller has it already."""
+    if out is None:
+        with torch.autocast(device_type=d.device.type, dtype=torch.float16, enabled=amp):
+            out = model.head_output(d, b, st)
+        out = out.float()
     if model.cfg.head == "clearance":
         if cand is None:
             raise ValueError("head='clearance' needs the candidate clearances (cand) of the batch")
@@ -308,21 +311,36 @@ def init_from_checkpoint(model: StudentNet, path: Path) -> tuple[int, int]:
     return len(take), len(own)
 
 
-def _evaluate(model, data: InMemorySamples, cfg: TrainConfig, device) -> tuple[float, float, float]:
+def _evaluate(model, data: InMemorySamples, cfg: TrainConfig, device) -> dict[str, float]:
+    """Validation means: ``val_loss``, ``val_velocity_mse``, ``val_penalty``; for head="clearance"
+    also ``val_chosen_blocked``, the share of samples where the decided candidate's recorded
+    clearance is <= 0 m on some piece, and ``val_label_blocked``, the same for the rule on the
+    recorded clearances themselves (policy.clearance.blocked_share): how often the argmax over
+    predicted clearances picks a blocked path, against its labeller."""
+    keys = ("val_loss", "val_velocity_mse", "val_penalty") + (
+        ("val_chosen_blocked", "val_label_blocked") if model.cfg.head == "clearance" else ())
     if len(data) == 0:
-        return math.nan, math.nan, math.nan
+        return dict.fromkeys(keys, math.nan)
     model.eval()
-    tot = vel = pen = 0.0
+    sums = dict.fromkeys(keys, 0.0)
     with torch.no_grad():
         for i in range(0, len(data), cfg.batch_size):
             idx = np.arange(i, min(i + cfg.batch_size, len(data)))
             d, b, st, lab, obs, vset = data.batch(idx, None, device)
             cand = data.candidates(idx, None, device) if model.cfg.head == "clearance" else None
+            out = model.head_output(d, b, st).float()
             t, v, p = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight, cand=cand,
-                                 quantile=cfg.clearance_quantile)
+                                 quantile=cfg.clearance_quantile, out=out)
             n = len(idx)
-            tot, vel, pen = tot + t.item() * n, vel + v.item() * n, pen + p.item() * n
-    return tot / len(data), vel / len(data), pen / len(data)
+            parts = [t.item(), v.item(), p.item()]
+            if cand is not None:
+                geom, hd = model.cand_geom, model.cand_headings
+                target = cand.clamp(*CLEARANCE_CLIP_M)
+                parts += [blocked_share(decide_index(model.clearances(out), st, hd, geom), cand),
+                          blocked_share(decide_index(target, st, hd, geom), cand)]
+            for k, x in zip(keys, parts):
+                sums[k] += x * n
+    return {k: x / len(data) for k, x in sums.items()}
 
 
 def _save_atomic(obj, path: Path) -> None:
@@ -441,9 +459,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
             scaler.update()
             tot += loss.item()
             bar.set_postfix(loss=f"{loss.item():.4f}")
-        val_loss, val_vel, val_pen = _evaluate(model, va, cfg, device)
-        row = {"epoch": epoch + 1, "train_loss": tot / n_steps, "val_loss": val_loss, "val_velocity_mse": val_vel,
-               "val_penalty": val_pen, "epoch_s": round(time.perf_counter() - t0, 2), "lr_end": opt.param_groups[0]["lr"]}
+        val = _evaluate(model, va, cfg, device)
+        val_loss = val["val_loss"]
+        row = {"epoch": epoch + 1, "train_loss": tot / n_steps, **val, "epoch_s": round(time.perf_counter() - t0, 2),
+               "lr_end": opt.param_groups[0]["lr"]}
         _append_metrics(metrics_path, row)
         score = val_loss if not math.isnan(val_loss) else row["train_loss"]
         if score < best:

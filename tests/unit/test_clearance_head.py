@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from policy.clearance import CandidateGeometry, decide, mirror_candidates
+from policy.clearance import CandidateGeometry, blocked_share, decide, decide_index, mirror_candidates
 from policy.collect import CollectConfig, collect
 from policy.dataset import ShardWriter, load_manifest, load_shards
 from policy.experts.common import FeasibilityConfig, ScoreConfig, relax_horizon_and_select, score_candidates
@@ -90,6 +90,25 @@ def test_that_the_decision_on_a_recorded_flights_candidate_clearances_is_its_lab
     assert np.mean(np.abs(assumed - a["label"]).max(axis=1) > 1e-5) < 0.05
 
 
+def test_that_the_blocked_share_counts_the_chosen_candidates_with_a_piece_at_or_below_zero(flight):
+    pieces = torch.tensor([[[1.0, 0.5], [1.0, -0.1]],
+                           [[0.0, 2.0], [3.0, 3.0]],
+                           [[0.2, 0.3], [0.4, 0.01]]])  # (B=3, C=2, J=2)
+    assert blocked_share(torch.tensor([0, 0, 1]), pieces) == pytest.approx(1 / 3)  # sample 1: a piece at exactly 0
+    assert blocked_share(torch.tensor([1, 1, 0]), pieces) == pytest.approx(1 / 3)  # sample 0: -0.1
+    # on a recorded flight: the rule's own choice is the label's heading, and its blocked share
+    # is that of the candidates nearest the labels, counted by hand
+    _, _, a = flight
+    geom, cand = CandidateGeometry(), np.asarray(a["cand"])
+    st, c = torch.from_numpy(np.array(a["state"])), torch.from_numpy(cand.copy())
+    i = decide_index(c, st, geom.headings_rad(), geom, torch.from_numpy(GOAL_X_M - np.array(a["meta"][:, 1])))
+    psi = geom.headings_rad().numpy()
+    label_i = np.argmin(np.abs(np.arctan2(a["label"][:, 1], a["label"][:, 0])[:, None] - psi[None]), axis=1)
+    np.testing.assert_allclose(psi[i.numpy()], psi[label_i], atol=1e-6)
+    by_hand = np.mean(cand[np.arange(len(cand)), label_i].min(axis=1) <= 0.0)
+    assert blocked_share(i, c) == pytest.approx(by_hand)
+
+
 def test_that_the_decision_of_the_mirror_image_is_the_mirror_image_of_the_decision():
     geom = CandidateGeometry()
     g = torch.Generator().manual_seed(3)
@@ -128,6 +147,22 @@ def test_that_a_clearance_student_trains_exports_with_parity_and_a_dataset_witho
     row = train(cfg, progress=False)
     assert math.isfinite(row["train_loss"]) and row["train_loss"] > 0
     model = load_student(tmp_path / "run" / "checkpoint.pt")
+    # the validation metrics of the clearance head, here on the training flight itself: how often
+    # the decided candidate is blocked, and how often the rule on the recorded clearances is
+    # (the goal assumed 30 m ahead: within the < 5 % of decisions that differ from the labels)
+    from policy.train import InMemorySamples, _evaluate
+
+    val = _evaluate(model, InMemorySamples({"f": a}), cfg, torch.device("cpu"))
+    geom, cand = CandidateGeometry(), np.asarray(a["cand"])
+    psi = geom.headings_rad().numpy()
+    label_i = np.argmin(np.abs(np.arctan2(a["label"][:, 1], a["label"][:, 0])[:, None] - psi[None]), axis=1)
+    assert abs(val["val_label_blocked"] - np.mean(cand[np.arange(len(cand)), label_i].min(axis=1) <= 0.0)) < 0.05
+    with torch.no_grad():
+        d3 = lambda x: torch.from_numpy(np.repeat(np.asarray(x, np.float32)[:, None], 3, 1))  # noqa: E731
+        st = torch.from_numpy(np.array(a["state"], np.float32))
+        pred = model.clearances(model.head_output(d3(a["depth"]), d3(a["bem"]), st))
+    chosen = decide_index(pred, st, geom.headings_rad(), geom)
+    assert val["val_chosen_blocked"] == pytest.approx(blocked_share(chosen, torch.from_numpy(cand.copy())), abs=1e-9)
     onnx_path = export_onnx(model, tmp_path / "clear.onnx")
     n = 16
     d = np.repeat(np.asarray(a["depth"][:n], np.float32)[:, None], 3, 1)

@@ -188,6 +188,9 @@ def test_that_the_small_cnn_backbone_keeps_the_token_grid_exports_with_parity_an
     d, b, s = (torch.rand(2, 3, 96, 96), (torch.rand(2, 3, 96, 96) > 0.8).float(), torch.rand(2, STATE_DIM))
     tokens = net._tokens(net.depth_backbone, d, net.depth_pos)
     assert tokens.shape == (2, (96 // 32) ** 2, BACKBONES["small_cnn"])  # stride 32, as the MobileNet's
+    fine = StudentNet(StudentConfig(image_size_px=96, backbone="small_cnn_s16", head="clearance")).eval()
+    assert fine._tokens(fine.depth_backbone, d, fine.depth_pos).shape == (2, (96 // 16) ** 2, 64)  # 6 x 6 tokens
+    assert check_parity(fine, export_onnx(fine, tmp_path / "fine.onnx"), d.numpy(), b.numpy(), s.numpy()) <= 1e-4
     assert sum(p.numel() for p in net.depth_backbone.parameters()) < 0.15 * sum(
         p.numel() for p in StudentNet(StudentConfig(image_size_px=96)).depth_backbone.parameters())
     path = export_onnx(net, tmp_path / "small.onnx")
