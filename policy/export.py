@@ -92,7 +92,17 @@ def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata:
     model = model.eval()
     s = model.cfg.image_size_px
     args = (torch.rand(1, 3, s, s), torch.rand(1, 3, s, s), torch.rand(1, model.cfg.state_dim))
-    tmp = path.with_suffix(".onnx.tmp")
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        _write(model, args, tmp, metadata)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)  # a failed export leaves no partial file behind
+    return path
+
+
+def _write(model: StudentNet | StudentEnsemble, args: tuple, tmp: Path, metadata: dict | None) -> None:
+    s = model.cfg.image_size_px
     # The TorchScript exporter (dynamo=False): the torch.export one needs onnxscript, and this
     # static graph gains nothing from it. Its deprecation notice is expected, so it is silenced.
     with warnings.catch_warnings():
@@ -113,8 +123,6 @@ def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata:
         entry.key, entry.value = k, v
     onnx.checker.check_model(m)
     onnx.save(m, str(tmp))
-    os.replace(tmp, path)
-    return path
 
 
 def check_parity(model: StudentNet | StudentEnsemble, onnx_path: str | Path, depth: np.ndarray, bem: np.ndarray,

@@ -63,12 +63,13 @@ STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8), "speed_alt
                 "vel_speed_alt_y": (0, 1, 2, 7, 8, 9)}  # feature indices kept
 BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
 # feature extractors (StudentConfig.backbone) -> channels of their last feature map
-BACKBONES = {"mobilenet_v3_small": BACKBONE_CHANNELS, "small_cnn": 64, "small_cnn_s16": 64}
+BACKBONES = {"mobilenet_v3_small": BACKBONE_CHANNELS, "small_cnn": 64, "small_cnn_s16": 64, "small_cnn_s8": 64}
 # ... and its stride: one token per stride x stride pixels. "small_cnn_s16" (session 27) is the
 # small CNN with its last layer at stride 1, so a 96 px frame gives 6 x 6 tokens instead of 3 x 3
 # (each 14° of the 86° view wide, not 29°): a finer grid for heads that must place an obstacle
-# to within a candidate heading (models/README.md, "A finer token grid")
-BACKBONE_STRIDE_PX = {"mobilenet_v3_small": 32, "small_cnn": 32, "small_cnn_s16": 16}
+# to within a candidate heading (models/README.md, "A finer token grid"); "small_cnn_s8": its
+# last two layers at stride 1, 12 x 12 tokens
+BACKBONE_STRIDE_PX = {"mobilenet_v3_small": 32, "small_cnn": 32, "small_cnn_s16": 16, "small_cnn_s8": 8}
 
 
 @dataclass(frozen=True)
@@ -106,7 +107,7 @@ class StudentConfig:
     # (16, 32, 64, 64, 64 channels), the same stride 32 and token grid, 98 k parameters against
     # the MobileNet's 927 k: not the paper's network, a fast stand-in for studies on a CPU (session 8:
     # models/README.md, "Why the student stays far from the expert"). No ImageNet weights.
-    # "small_cnn_s16": the same with its last layer at stride 1 (stride 16, 4x the tokens).
+    # "small_cnn_s16", "small_cnn_s8": the same with its last one or two layers at stride 1 (4x, 16x the tokens).
     backbone: str = "mobilenet_v3_small"
     # frame history (not in the paper; policy.history): 1 = one frame repeated to the three
     # input channels (the paper); 3 = the frames now, history_step_s and 2·history_step_s ago
@@ -208,7 +209,10 @@ def make_backbone(name: str) -> nn.Module:
     if name == "mobilenet_v3_small":
         return mobilenet_v3_small(weights=None).features
     layers, c_in = [], 3
-    strides = (2, 2, 2, 2, 2 if BACKBONE_STRIDE_PX[name] == 32 else 1)
+    n_down = int(math.log2(BACKBONE_STRIDE_PX[name]))  # the first n_down layers halve the resolution
+    if not (2 ** n_down == BACKBONE_STRIDE_PX[name] and n_down <= 5):
+        raise ValueError(f"{name}: the small CNN's five layers give a stride of 1-32, a power of two")
+    strides = tuple(2 if i < n_down else 1 for i in range(5))
     for c_out, stride in zip((16, 32, 64, 64, BACKBONES[name]), strides):
         layers += [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
         c_in = c_out

@@ -315,8 +315,10 @@ def _evaluate(model, data: InMemorySamples, cfg: TrainConfig, device) -> dict[st
     """Validation means: ``val_loss``, ``val_velocity_mse``, ``val_penalty``; for head="clearance"
     also ``val_chosen_blocked``, the share of samples where the decided candidate's recorded
     clearance is <= 0 m on some piece, and ``val_label_blocked``, the same for the rule on the
-    recorded clearances themselves (policy.clearance.blocked_share): how often the argmax over
-    predicted clearances picks a blocked path, against its labeller."""
+    recorded (clipped) clearances themselves, the goal assumed ``goal_dist_m`` ahead as the
+    student assumes it (policy.clearance.blocked_share): how often the argmax over predicted
+    clearances picks a blocked path, against the labeller's rule. The second depends on the
+    data only; it is recomputed every epoch (one decision per sample, cheap beside the network)."""
     keys = ("val_loss", "val_velocity_mse", "val_penalty") + (
         ("val_chosen_blocked", "val_label_blocked") if model.cfg.head == "clearance" else ())
     if len(data) == 0:
@@ -350,14 +352,25 @@ def _save_atomic(obj, path: Path) -> None:
 
 
 def _append_metrics(path: Path, row: dict) -> None:
-    """Append one epoch's row; a file begun by an older version keeps its columns (a resumed
-    run from before session 19 has no ``lr_end``), so every row stays under its header."""
-    fields = list(row)
+    """Append one epoch's row. A file begun by an older version (a resumed run from before
+    session 19 has no ``lr_end``, one from before session 27 no ``val_chosen_blocked``) is
+    rewritten, atomically, with its columns followed by the new ones, its rows blank in those, so
+    every row stays under its header and nothing recorded is dropped."""
+    fields, rows = list(row), []
     if path.exists():
         with open(path, newline="") as f:
-            fields = next(csv.reader(f), fields)
+            r = csv.DictReader(f)
+            rows = list(r)
+            fields = list(r.fieldnames or []) + [k for k in row if k not in (r.fieldnames or [])]
+    if rows and len(fields) > len(rows[0]):
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields)
+            w.writeheader()
+            w.writerows(rows)
+        os.replace(tmp, path)
     with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        w = csv.DictWriter(f, fieldnames=fields)
         if f.tell() == 0:
             w.writeheader()
         w.writerow(row)

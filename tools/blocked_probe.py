@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from policy.dataset import load_manifest, load_shards  # noqa: E402
 from policy.loss import heading_path_distance  # noqa: E402
-from policy.model import BACKBONES, StudentConfig, make_backbone  # noqa: E402
+from policy.model import BACKBONE_STRIDE_PX, BACKBONES, StudentConfig, make_backbone  # noqa: E402
 from policy.train import split_by_scene  # noqa: E402
 
 
@@ -46,7 +46,7 @@ class Probe(nn.Module):
     def __init__(self, size_px: int, n_out: int) -> None:
         super().__init__()
         self.features = make_backbone("small_cnn")  # (B, 3, S, S) -> (B, 64, S/32, S/32)
-        self.head = nn.Sequential(nn.Flatten(), nn.Linear(BACKBONES["small_cnn"] * (size_px // 32) ** 2, 128),
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(BACKBONES["small_cnn"] * (size_px // BACKBONE_STRIDE_PX["small_cnn"]) ** 2, 128),
                                   nn.ReLU(), nn.Linear(128, n_out))
 
     def forward(self, img: torch.Tensor) -> torch.Tensor:  # (B, S, S) -> (B, n_out) logits

@@ -135,3 +135,34 @@ def test_that_an_export_failing_its_parity_check_leaves_the_model_already_at_out
     # and with a tolerance it meets, the new graph (here: with the mirror) replaces it
     assert tool.main([tmp_path / "a.pt"], out, None, mirror=True) == 0
     assert out.read_bytes() != good
+
+
+def test_that_a_model_with_nan_outputs_or_an_export_that_raises_leaves_the_folder_as_it_was(tmp_path, monkeypatch):
+    import importlib.machinery
+    import importlib.util
+
+    import policy.export as export
+
+    loader = importlib.machinery.SourceFileLoader("export_tool", str(ROOT / "tools" / "export"))
+    tool = importlib.util.module_from_spec(importlib.util.spec_from_loader("export_tool", loader))
+    loader.exec_module(tool)
+    n = _net(0)
+    torch.save({"model": n.state_dict(), "model_config": n.cfg.to_dict()}, tmp_path / "a.pt")
+    with torch.no_grad():
+        n.head[-1].weight.fill_(float("nan"))  # a diverged run: every output NaN, in torch and in onnxruntime
+    torch.save({"model": n.state_dict(), "model_config": n.cfg.to_dict()}, tmp_path / "nan.pt")
+    out = tmp_path / "model.onnx"
+    assert tool.main([tmp_path / "a.pt"], out, None) == 0
+    good = out.read_bytes()
+    assert tool.main([tmp_path / "nan.pt"], out, None) == 1  # NaN parity is not within the tolerance
+    assert out.read_bytes() == good
+
+    def broken(model, args, tmp):
+        tmp.write_bytes(b"partial")
+        raise RuntimeError("exporter failed")
+
+    monkeypatch.setattr(export, "_export", broken)
+    with pytest.raises(RuntimeError, match="exporter failed"):
+        export.export_onnx(_net(1), out)
+    assert out.read_bytes() == good
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pt", "model.onnx", "nan.pt"]

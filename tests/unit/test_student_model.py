@@ -178,7 +178,7 @@ def test_that_a_checkpoint_from_before_the_pooling_field_loads_as_averaged_token
         StudentConfig(pooling="max")
 
 
-def test_that_the_small_cnn_backbone_keeps_the_token_grid_exports_with_parity_and_refuses_imagenet_weights(tmp_path):
+def test_that_the_small_cnn_backbones_have_their_token_grids_export_with_parity_and_refuse_imagenet_weights(tmp_path):
     import numpy as np
 
     from policy.export import check_parity, export_onnx
@@ -191,6 +191,8 @@ def test_that_the_small_cnn_backbone_keeps_the_token_grid_exports_with_parity_an
     fine = StudentNet(StudentConfig(image_size_px=96, backbone="small_cnn_s16", head="clearance")).eval()
     assert fine._tokens(fine.depth_backbone, d, fine.depth_pos).shape == (2, (96 // 16) ** 2, 64)  # 6 x 6 tokens
     assert check_parity(fine, export_onnx(fine, tmp_path / "fine.onnx"), d.numpy(), b.numpy(), s.numpy()) <= 1e-4
+    finer = StudentNet(StudentConfig(image_size_px=96, backbone="small_cnn_s8", head="bins")).eval()
+    assert finer._tokens(finer.depth_backbone, d, finer.depth_pos).shape == (2, (96 // 8) ** 2, 64)  # 12 x 12 tokens
     assert sum(p.numel() for p in net.depth_backbone.parameters()) < 0.15 * sum(
         p.numel() for p in StudentNet(StudentConfig(image_size_px=96)).depth_backbone.parameters())
     path = export_onnx(net, tmp_path / "small.onnx")

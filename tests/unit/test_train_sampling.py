@@ -48,7 +48,7 @@ def test_that_an_lr_min_above_lr_is_refused(tmp_path):
         TrainConfig(dataset_dir=tmp_path, out_dir=tmp_path, lr=3e-4, lr_min=1e-3)
 
 
-def test_that_a_metrics_file_from_before_lr_end_keeps_its_columns_when_a_resumed_run_appends(tmp_path):
+def test_that_a_metrics_file_from_before_lr_end_keeps_its_rows_and_gains_the_new_column_when_a_resumed_run_appends(tmp_path):
     import pandas as pd
 
     from policy.train import _append_metrics
@@ -57,8 +57,11 @@ def test_that_a_metrics_file_from_before_lr_end_keeps_its_columns_when_a_resumed
     old.write_text("epoch,train_loss,val_loss\n1,1.5,1.6\n")
     _append_metrics(old, {"epoch": 2, "train_loss": 1.4, "val_loss": 1.55, "lr_end": 3e-5})
     df = pd.read_csv(old)
-    assert list(df.columns) == ["epoch", "train_loss", "val_loss"] and df.epoch.tolist() == [1, 2]
+    assert list(df.columns) == ["epoch", "train_loss", "val_loss", "lr_end"] and df.epoch.tolist() == [1, 2]
     assert df.val_loss.tolist() == [1.6, 1.55]
+    assert math.isnan(df.lr_end[0]) and df.lr_end[1] == 3e-5  # the old row is blank in the new column
+    _append_metrics(old, {"epoch": 3, "train_loss": 1.3, "val_loss": 1.5, "lr_end": 2e-5})
+    assert pd.read_csv(old).epoch.tolist() == [1, 2, 3] and sorted(p.name for p in tmp_path.iterdir()) == ["old.csv"]
     new = tmp_path / "new.csv"
     _append_metrics(new, {"epoch": 1, "lr_end": 3e-4})
     _append_metrics(new, {"epoch": 2, "lr_end": 3e-5})
