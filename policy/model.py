@@ -69,7 +69,8 @@ BACKBONES = {"mobilenet_v3_small": BACKBONE_CHANNELS, "small_cnn": 64, "small_cn
 # (each 14° of the 86° view wide, not 29°): a finer grid for heads that must place an obstacle
 # to within a candidate heading (models/README.md, "A finer token grid"); "small_cnn_s8": its
 # last two layers at stride 1, 12 x 12 tokens
-BACKBONE_STRIDE_PX = {"mobilenet_v3_small": 32, "small_cnn": 32, "small_cnn_s16": 16, "small_cnn_s8": 8}
+SMALL_CNN_LAYER_STRIDES = {"small_cnn": (2, 2, 2, 2, 2), "small_cnn_s16": (2, 2, 2, 2, 1), "small_cnn_s8": (2, 2, 2, 1, 1)}
+BACKBONE_STRIDE_PX = {"mobilenet_v3_small": 32, **{k: math.prod(v) for k, v in SMALL_CNN_LAYER_STRIDES.items()}}
 
 
 @dataclass(frozen=True)
@@ -209,11 +210,7 @@ def make_backbone(name: str) -> nn.Module:
     if name == "mobilenet_v3_small":
         return mobilenet_v3_small(weights=None).features
     layers, c_in = [], 3
-    n_down = int(math.log2(BACKBONE_STRIDE_PX[name]))  # the first n_down layers halve the resolution
-    if not (2 ** n_down == BACKBONE_STRIDE_PX[name] and n_down <= 5):
-        raise ValueError(f"{name}: the small CNN's five layers give a stride of 1-32, a power of two")
-    strides = tuple(2 if i < n_down else 1 for i in range(5))
-    for c_out, stride in zip((16, 32, 64, 64, BACKBONES[name]), strides):
+    for c_out, stride in zip((16, 32, 64, 64, BACKBONES[name]), SMALL_CNN_LAYER_STRIDES[name]):
         layers += [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
         c_in = c_out
     return nn.Sequential(*layers)

@@ -242,7 +242,8 @@ def batch_loss(model: StudentNet, d, b, st, lab, obs, vset, horizon_s: float = 1
 def clearance_loss(model: StudentNet, out: torch.Tensor, st, lab, cand: torch.Tensor, quantile: float | None = None):
     """(Huber(predicted, clipped target clearances), MSE(decided velocity, label), 0): the
     clearance head learns the clearances; its decision (policy.clearance) has no gradient, and
-    its velocity error is reported as the other heads' is. ``quantile``: the pinball loss of
+    its velocity error is reported as the other heads' is (in eval mode; NaN while the model
+    trains, where the loop does not read it). ``quantile``: the pinball loss of
     that quantile instead of the Huber loss (TrainConfig.clearance_quantile)."""
     lo, hi = CLEARANCE_CLIP_M
     pred = model.clearances(out)
@@ -252,8 +253,11 @@ def clearance_loss(model: StudentNet, out: torch.Tensor, st, lab, cand: torch.Te
     else:
         e = target - pred
         loss = torch.maximum(quantile * e, (quantile - 1.0) * e).mean()
-    with torch.no_grad():
-        vel = ((model.decode_clearance(out, st) - lab) ** 2).sum(dim=1).mean()
+    if model.training:  # the training loop uses the loss only: no decision per step
+        vel = torch.full((), math.nan, device=out.device)
+    else:
+        with torch.no_grad():
+            vel = ((model.decode_clearance(out, st) - lab) ** 2).sum(dim=1).mean()
     return loss, vel, torch.zeros((), device=out.device)
 
 
@@ -356,13 +360,13 @@ def _append_metrics(path: Path, row: dict) -> None:
     session 19 has no ``lr_end``, one from before session 27 no ``val_chosen_blocked``) is
     rewritten, atomically, with its columns followed by the new ones, its rows blank in those, so
     every row stays under its header and nothing recorded is dropped."""
-    fields, rows = list(row), []
+    fields, old, rows = list(row), [], []
     if path.exists():
         with open(path, newline="") as f:
             r = csv.DictReader(f)
-            rows = list(r)
-            fields = list(r.fieldnames or []) + [k for k in row if k not in (r.fieldnames or [])]
-    if rows and len(fields) > len(rows[0]):
+            rows, old = list(r), list(r.fieldnames or [])
+            fields = old + [k for k in row if k not in old]
+    if old and fields != old:  # new columns: rewrite the header (and the rows, blank in them)
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=fields)
