@@ -63,14 +63,21 @@ STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8), "speed_alt
                 "vel_speed_alt_y": (0, 1, 2, 7, 8, 9)}  # feature indices kept
 BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
 # feature extractors (StudentConfig.backbone) -> channels of their last feature map
-BACKBONES = {"mobilenet_v3_small": BACKBONE_CHANNELS, "small_cnn": 64, "small_cnn_s16": 64, "small_cnn_s8": 64}
+BACKBONES = {"mobilenet_v3_small": BACKBONE_CHANNELS, "mobilenet_v3_small_s16": BACKBONE_CHANNELS,
+             "small_cnn": 64, "small_cnn_s16": 64, "small_cnn_s8": 64}
 # ... and its stride: one token per stride x stride pixels. "small_cnn_s16" (session 27) is the
 # small CNN with its last layer at stride 1, so a 96 px frame gives 6 x 6 tokens instead of 3 x 3
 # (each 14° of the 86° view wide, not 29°): a finer grid for heads that must place an obstacle
 # to within a candidate heading (models/README.md, "A finer token grid"); "small_cnn_s8": its
 # last two layers at stride 1, 12 x 12 tokens
 SMALL_CNN_LAYER_STRIDES = {"small_cnn": (2, 2, 2, 2, 2), "small_cnn_s16": (2, 2, 2, 2, 1), "small_cnn_s8": (2, 2, 2, 1, 1)}
-BACKBONE_STRIDE_PX = {"mobilenet_v3_small": 32, **{k: math.prod(v) for k, v in SMALL_CNN_LAYER_STRIDES.items()}}
+# "mobilenet_v3_small_s16" (session 28): torchvision's own dilated MobileNet-V3-Small
+# (``mobilenet_v3_small(dilated=True)``, the variant its LR-ASPP segmentation model uses): the
+# last stage keeps stride 16 and dilates its convolutions by 2, so it has the same tensors as
+# the paper's backbone (ImageNet weights load unchanged) and 6 x 6 tokens at 96 px
+MOBILENET_DILATED = {"mobilenet_v3_small": False, "mobilenet_v3_small_s16": True}
+BACKBONE_STRIDE_PX = {**{k: 16 if dilated else 32 for k, dilated in MOBILENET_DILATED.items()},
+                      **{k: math.prod(v) for k, v in SMALL_CNN_LAYER_STRIDES.items()}}
 
 
 @dataclass(frozen=True)
@@ -109,6 +116,7 @@ class StudentConfig:
     # the MobileNet's 927 k: not the paper's network, a fast stand-in for studies on a CPU (session 8:
     # models/README.md, "Why the student stays far from the expert"). No ImageNet weights.
     # "small_cnn_s16", "small_cnn_s8": the same with its last one or two layers at stride 1 (4x, 16x the tokens).
+    # "mobilenet_v3_small_s16": the MobileNet with its last stage dilated (stride 16, 4x the tokens).
     backbone: str = "mobilenet_v3_small"
     # frame history (not in the paper; policy.history): 1 = one frame repeated to the three
     # input channels (the paper); 3 = the frames now, history_step_s and 2·history_step_s ago
@@ -207,8 +215,8 @@ def mirror_inputs(depth: Tensor, bem: Tensor, state: Tensor) -> tuple[Tensor, Te
 
 def make_backbone(name: str) -> nn.Module:
     """(B,3,H,W) -> (B, BACKBONES[name], H/s, W/s), s = BACKBONE_STRIDE_PX[name]."""
-    if name == "mobilenet_v3_small":
-        return mobilenet_v3_small(weights=None).features
+    if name in MOBILENET_DILATED:
+        return mobilenet_v3_small(weights=None, dilated=MOBILENET_DILATED[name]).features
     layers, c_in = [], 3
     for c_out, stride in zip((16, 32, 64, 64, BACKBONES[name]), SMALL_CNN_LAYER_STRIDES[name]):
         layers += [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
@@ -321,7 +329,7 @@ def load_backbone_weights(model: StudentNet, path: str | Path) -> int:
 
     Returns the number of tensors loaded per backbone. The classifier weights are ignored."""
     path = Path(path)
-    if model.cfg.backbone != "mobilenet_v3_small":
+    if model.cfg.backbone not in MOBILENET_DILATED:
         raise ValueError(f"ImageNet weights are for the MobileNet-V3-Small backbone; this model has {model.cfg.backbone!r}")
     if not path.is_file():
         raise FileNotFoundError(f"backbone weights file not found: {path}")

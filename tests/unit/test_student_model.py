@@ -107,6 +107,28 @@ def test_that_imagenet_format_weights_load_from_a_local_file(tmp_path):
         load_backbone_weights(net, tmp_path / "bad.pth")
 
 
+def test_that_the_dilated_mobilenet_has_the_papers_tensors_a_6x6_token_grid_at_96_px_and_takes_imagenet_weights(tmp_path):
+    """mobilenet_v3_small_s16 is torchvision's dilated MobileNet-V3-Small: the same tensors, so the
+    same ImageNet file loads; the same activations up to the last stage (where the plain one
+    goes to stride 32); there it stays at stride 16, 6 x 6 tokens at 96 px instead of 3 x 3."""
+    from policy.export import check_parity, export_onnx
+
+    torch.manual_seed(2)
+    reference = mobilenet_v3_small(weights=None)
+    torch.save(reference.state_dict(), tmp_path / "imagenet.pth")
+    net = StudentNet(StudentConfig(image_size_px=96, backbone="mobilenet_v3_small_s16", head="clearance")).eval()
+    assert load_backbone_weights(net, tmp_path / "imagenet.pth") == len(reference.features.state_dict())
+    plain, dilated = reference.features.eval(), net.depth_backbone
+    x = torch.rand(2, 3, 96, 96)
+    last_stage = 9  # features[9:13]: the three 96-channel blocks and the 576-channel conv
+    assert torch.equal(plain[:last_stage](x), dilated[:last_stage](x))  # stride 16 so far, 6 x 6
+    assert plain(x).shape == (2, 576, 3, 3) and dilated(x).shape == (2, 576, 6, 6)
+    tokens = net._tokens(net.depth_backbone, x, net.depth_pos)
+    assert tokens.shape == (2, 36, 576) and net.cfg.n_tokens == 36
+    d, b, s = x, (torch.rand(2, 3, 96, 96) > 0.8).float(), torch.rand(2, STATE_DIM)
+    assert check_parity(net, export_onnx(net, tmp_path / "mn16.onnx"), d.numpy(), b.numpy(), s.numpy()) <= 1e-4
+
+
 def test_that_wrong_shapes_and_variants_are_refused():
     with pytest.raises(ValueError, match="unknown variant"):
         StudentConfig(variant="late_fusion")
