@@ -53,31 +53,50 @@ from torchvision.models import mobilenet_v3_small
 
 from policy.features import MIRROR_SIGNS, STATE_DIM
 
-__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "BACKBONES", "BACKBONE_STRIDE_PX", "make_backbone",
-           "load_backbone_weights",
-           "mirror_inputs"]
+__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "BackboneSpec", "BACKBONE_SPECS", "BACKBONES",
+           "BACKBONE_STRIDE_PX", "make_backbone", "load_backbone_weights", "mirror_inputs"]
 
 VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
 HEADS = ("regression", "bins", "clearance")
 STATE_INPUTS = {"full": tuple(range(STATE_DIM)), "speed_alt": (7, 8), "speed_alt_y": (7, 8, 9),
                 "vel_speed_alt_y": (0, 1, 2, 7, 8, 9)}  # feature indices kept
 BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
-# feature extractors (StudentConfig.backbone) -> channels of their last feature map
-BACKBONES = {"mobilenet_v3_small": BACKBONE_CHANNELS, "mobilenet_v3_small_s16": BACKBONE_CHANNELS,
-             "small_cnn": 64, "small_cnn_s16": 64, "small_cnn_s8": 64}
-# ... and its stride: one token per stride x stride pixels. "small_cnn_s16" (session 27) is the
-# small CNN with its last layer at stride 1, so a 96 px frame gives 6 x 6 tokens instead of 3 x 3
-# (each 14° of the 86° view wide, not 29°): a finer grid for heads that must place an obstacle
-# to within a candidate heading (models/README.md, "A finer token grid"); "small_cnn_s8": its
-# last two layers at stride 1, 12 x 12 tokens
-SMALL_CNN_LAYER_STRIDES = {"small_cnn": (2, 2, 2, 2, 2), "small_cnn_s16": (2, 2, 2, 2, 1), "small_cnn_s8": (2, 2, 2, 1, 1)}
+
+
+@dataclass(frozen=True)
+class BackboneSpec:
+    """A feature extractor (StudentConfig.backbone): its last feature map's ``channels`` and
+    stride (one token per ``stride_px`` x ``stride_px`` pixels). ``layer_strides`` empty:
+    torchvision's MobileNet-V3-Small (``dilated``: its last stage at stride 16); else the small
+    CNN, one stride per conv layer."""
+
+    channels: int
+    stride_px: int
+    dilated: bool = False
+    layer_strides: tuple[int, ...] = ()
+
+
+def _small_cnn(*layer_strides: int) -> BackboneSpec:
+    return BackboneSpec(channels=64, stride_px=math.prod(layer_strides), layer_strides=layer_strides)
+
+
+# "small_cnn_s16" (session 27) is the small CNN with its last layer at stride 1, so a 96 px frame
+# gives 6 x 6 tokens instead of 3 x 3 (each 14° of the 86° view wide, not 29°): a finer grid for
+# heads that must place an obstacle to within a candidate heading (models/README.md, "A finer
+# token grid"); "small_cnn_s8": its last two layers at stride 1, 12 x 12 tokens.
 # "mobilenet_v3_small_s16" (session 28): torchvision's own dilated MobileNet-V3-Small
 # (``mobilenet_v3_small(dilated=True)``, the variant its LR-ASPP segmentation model uses): the
 # last stage keeps stride 16 and dilates its convolutions by 2, so it has the same tensors as
 # the paper's backbone (ImageNet weights load unchanged) and 6 x 6 tokens at 96 px
-MOBILENET_DILATED = {"mobilenet_v3_small": False, "mobilenet_v3_small_s16": True}
-BACKBONE_STRIDE_PX = {**{k: 16 if dilated else 32 for k, dilated in MOBILENET_DILATED.items()},
-                      **{k: math.prod(v) for k, v in SMALL_CNN_LAYER_STRIDES.items()}}
+BACKBONE_SPECS = {
+    "mobilenet_v3_small": BackboneSpec(channels=BACKBONE_CHANNELS, stride_px=32),
+    "mobilenet_v3_small_s16": BackboneSpec(channels=BACKBONE_CHANNELS, stride_px=16, dilated=True),
+    "small_cnn": _small_cnn(2, 2, 2, 2, 2),
+    "small_cnn_s16": _small_cnn(2, 2, 2, 2, 1),
+    "small_cnn_s8": _small_cnn(2, 2, 2, 1, 1),
+}
+BACKBONES = {k: b.channels for k, b in BACKBONE_SPECS.items()}  # name -> channels of its last feature map
+BACKBONE_STRIDE_PX = {k: b.stride_px for k, b in BACKBONE_SPECS.items()}
 
 
 @dataclass(frozen=True)
@@ -215,10 +234,11 @@ def mirror_inputs(depth: Tensor, bem: Tensor, state: Tensor) -> tuple[Tensor, Te
 
 def make_backbone(name: str) -> nn.Module:
     """(B,3,H,W) -> (B, BACKBONES[name], H/s, W/s), s = BACKBONE_STRIDE_PX[name]."""
-    if name in MOBILENET_DILATED:
-        return mobilenet_v3_small(weights=None, dilated=MOBILENET_DILATED[name]).features
+    spec = BACKBONE_SPECS[name]
+    if not spec.layer_strides:
+        return mobilenet_v3_small(weights=None, dilated=spec.dilated).features
     layers, c_in = [], 3
-    for c_out, stride in zip((16, 32, 64, 64, BACKBONES[name]), SMALL_CNN_LAYER_STRIDES[name]):
+    for c_out, stride in zip((16, 32, 64, 64, spec.channels), spec.layer_strides):
         layers += [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
         c_in = c_out
     return nn.Sequential(*layers)
@@ -329,7 +349,7 @@ def load_backbone_weights(model: StudentNet, path: str | Path) -> int:
 
     Returns the number of tensors loaded per backbone. The classifier weights are ignored."""
     path = Path(path)
-    if model.cfg.backbone not in MOBILENET_DILATED:
+    if BACKBONE_SPECS[model.cfg.backbone].layer_strides:
         raise ValueError(f"ImageNet weights are for the MobileNet-V3-Small backbone; this model has {model.cfg.backbone!r}")
     if not path.is_file():
         raise FileNotFoundError(f"backbone weights file not found: {path}")
