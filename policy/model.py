@@ -65,19 +65,32 @@ BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
 
 @dataclass(frozen=True)
 class BackboneSpec:
-    """A feature extractor (StudentConfig.backbone): its last feature map's ``channels`` and
-    stride (one token per ``stride_px`` x ``stride_px`` pixels). ``layer_strides`` empty:
-    torchvision's MobileNet-V3-Small (``dilated``: its last stage at stride 16); else the small
-    CNN, one stride per conv layer."""
+    """A feature extractor (StudentConfig.backbone). ``family``: ``"mobilenet_v3_small"``
+    (torchvision's; ImageNet weights load; ``dilated``: its last stage at stride 16, dilation 2)
+    or ``"small_cnn"`` (one stride per conv layer in ``layer_strides``). ``channels``: its last
+    feature map's; ``stride_px``: one token per stride x stride pixels, derived."""
 
+    family: str
     channels: int
-    stride_px: int
     dilated: bool = False
     layer_strides: tuple[int, ...] = ()
 
+    def __post_init__(self) -> None:
+        ok = (self.family == "mobilenet_v3_small" and not self.layer_strides) or (
+            self.family == "small_cnn" and bool(self.layer_strides) and not self.dilated)
+        if not ok:
+            raise ValueError(f"a backbone is a mobilenet_v3_small (no layer strides) or a small_cnn (layer strides, "
+                             f"not dilated); got {self}")
+
+    @property
+    def stride_px(self) -> int:
+        if self.family == "small_cnn":
+            return math.prod(self.layer_strides)
+        return 16 if self.dilated else 32
+
 
 def _small_cnn(*layer_strides: int) -> BackboneSpec:
-    return BackboneSpec(channels=64, stride_px=math.prod(layer_strides), layer_strides=layer_strides)
+    return BackboneSpec(family="small_cnn", channels=64, layer_strides=layer_strides)
 
 
 # "small_cnn_s16" (session 27) is the small CNN with its last layer at stride 1, so a 96 px frame
@@ -85,12 +98,12 @@ def _small_cnn(*layer_strides: int) -> BackboneSpec:
 # heads that must place an obstacle to within a candidate heading (models/README.md, "A finer
 # token grid"); "small_cnn_s8": its last two layers at stride 1, 12 x 12 tokens.
 # "mobilenet_v3_small_s16" (session 28): torchvision's own dilated MobileNet-V3-Small
-# (``mobilenet_v3_small(dilated=True)``, the variant its LR-ASPP segmentation model uses): the
+# (``mobilenet_v3_small(dilated=True)``; torchvision dilates the Large one so for its LR-ASPP segmentation): the
 # last stage keeps stride 16 and dilates its convolutions by 2, so it has the same tensors as
 # the paper's backbone (ImageNet weights load unchanged) and 6 x 6 tokens at 96 px
 BACKBONE_SPECS = {
-    "mobilenet_v3_small": BackboneSpec(channels=BACKBONE_CHANNELS, stride_px=32),
-    "mobilenet_v3_small_s16": BackboneSpec(channels=BACKBONE_CHANNELS, stride_px=16, dilated=True),
+    "mobilenet_v3_small": BackboneSpec(family="mobilenet_v3_small", channels=BACKBONE_CHANNELS),
+    "mobilenet_v3_small_s16": BackboneSpec(family="mobilenet_v3_small", channels=BACKBONE_CHANNELS, dilated=True),
     "small_cnn": _small_cnn(2, 2, 2, 2, 2),
     "small_cnn_s16": _small_cnn(2, 2, 2, 2, 1),
     "small_cnn_s8": _small_cnn(2, 2, 2, 1, 1),
@@ -235,7 +248,7 @@ def mirror_inputs(depth: Tensor, bem: Tensor, state: Tensor) -> tuple[Tensor, Te
 def make_backbone(name: str) -> nn.Module:
     """(B,3,H,W) -> (B, BACKBONES[name], H/s, W/s), s = BACKBONE_STRIDE_PX[name]."""
     spec = BACKBONE_SPECS[name]
-    if not spec.layer_strides:
+    if spec.family == "mobilenet_v3_small":
         return mobilenet_v3_small(weights=None, dilated=spec.dilated).features
     layers, c_in = [], 3
     for c_out, stride in zip((16, 32, 64, 64, spec.channels), spec.layer_strides):
@@ -349,7 +362,7 @@ def load_backbone_weights(model: StudentNet, path: str | Path) -> int:
 
     Returns the number of tensors loaded per backbone. The classifier weights are ignored."""
     path = Path(path)
-    if BACKBONE_SPECS[model.cfg.backbone].layer_strides:
+    if BACKBONE_SPECS[model.cfg.backbone].family != "mobilenet_v3_small":
         raise ValueError(f"ImageNet weights are for the MobileNet-V3-Small backbone; this model has {model.cfg.backbone!r}")
     if not path.is_file():
         raise FileNotFoundError(f"backbone weights file not found: {path}")

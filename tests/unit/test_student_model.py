@@ -9,7 +9,7 @@ from torchvision.models import mobilenet_v3_small
 
 from policy.features import STATE_DIM
 from policy.loss import imitation_loss, path_obstacle_distance, penalty
-from policy.model import BACKBONES, VARIANTS, StudentConfig, StudentNet, load_backbone_weights
+from policy.model import BACKBONE_STRIDE_PX, BACKBONES, VARIANTS, BackboneSpec, StudentConfig, StudentNet, load_backbone_weights
 
 S = 64  # small images keep the suite fast; the architecture is resolution-agnostic (multiple of 32)
 
@@ -117,8 +117,14 @@ def test_that_the_dilated_mobilenet_has_the_papers_tensors_a_6x6_token_grid_at_9
     reference = mobilenet_v3_small(weights=None)
     torch.save(reference.state_dict(), tmp_path / "imagenet.pth")
     net = StudentNet(StudentConfig(image_size_px=96, backbone="mobilenet_v3_small_s16", head="clearance")).eval()
-    assert load_backbone_weights(net, tmp_path / "imagenet.pth") == len(reference.features.state_dict())
+    load_backbone_weights(net, tmp_path / "imagenet.pth")
+    for bb in (net.depth_backbone, net.event_backbone):  # every tensor, the last stage's too
+        got, want = bb.state_dict(), reference.features.state_dict()
+        assert list(got) == list(want) and all(torch.equal(got[k], want[k]) for k in want)
     plain, dilated = reference.features.eval(), net.depth_backbone
+    depthwise = dilated[9].block[1][0]  # the last stage's first depthwise conv: stride 1, dilation 2
+    assert (depthwise.stride, depthwise.dilation) == ((1, 1), (2, 2))
+    assert (plain[9].block[1][0].stride, plain[9].block[1][0].dilation) == ((2, 2), (1, 1))
     x = torch.rand(2, 3, 96, 96)
     last_stage = 9  # features[9:13]: the three 96-channel blocks and the 576-channel conv
     assert torch.equal(plain[:last_stage](x), dilated[:last_stage](x))  # stride 16 so far, 6 x 6
@@ -127,6 +133,11 @@ def test_that_the_dilated_mobilenet_has_the_papers_tensors_a_6x6_token_grid_at_9
     assert tokens.shape == (2, 36, 576) and net.cfg.n_tokens == 36
     d, b, s = x, (torch.rand(2, 3, 96, 96) > 0.8).float(), torch.rand(2, STATE_DIM)
     assert check_parity(net, export_onnx(net, tmp_path / "mn16.onnx"), d.numpy(), b.numpy(), s.numpy()) <= 1e-4
+    assert [BACKBONE_STRIDE_PX[k] for k in ("mobilenet_v3_small", "mobilenet_v3_small_s16", "small_cnn_s16")] == [32, 16, 16]
+    for bad in (dict(family="small_cnn", channels=64), dict(family="mobilenet_v3_small", channels=576, layer_strides=(2,)),
+                dict(family="small_cnn", channels=64, layer_strides=(2,), dilated=True), dict(family="resnet", channels=512)):
+        with pytest.raises(ValueError, match="a backbone is a mobilenet_v3_small"):
+            BackboneSpec(**bad)
 
 
 def test_that_wrong_shapes_and_variants_are_refused():
