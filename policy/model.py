@@ -98,9 +98,10 @@ def _small_cnn(*layer_strides: int) -> BackboneSpec:
 # heads that must place an obstacle to within a candidate heading (models/README.md, "A finer
 # token grid"); "small_cnn_s8": its last two layers at stride 1, 12 x 12 tokens.
 # "mobilenet_v3_small_s16" (session 28): torchvision's own dilated MobileNet-V3-Small
-# (``mobilenet_v3_small(dilated=True)``; torchvision dilates the Large one so for its LR-ASPP segmentation): the
-# last stage keeps stride 16 and dilates its convolutions by 2, so it has the same tensors as
-# the paper's backbone (ImageNet weights load unchanged) and 6 x 6 tokens at 96 px
+# (``mobilenet_v3_small(dilated=True)``; torchvision dilates the Large one the same way for its
+# LR-ASPP segmentation model): the last stage keeps stride 16 and dilates its convolutions by 2,
+# so it has the same tensors as the paper's backbone (ImageNet weights load unchanged) and
+# 6 x 6 tokens at 96 px
 BACKBONE_SPECS = {
     "mobilenet_v3_small": BackboneSpec(family="mobilenet_v3_small", channels=BACKBONE_CHANNELS),
     "mobilenet_v3_small_s16": BackboneSpec(family="mobilenet_v3_small", channels=BACKBONE_CHANNELS, dilated=True),
@@ -143,12 +144,11 @@ class StudentConfig:
     cand_per_side: int = 8
     cand_phi_max_rad: float = 0.75
     cand_pieces: int = 6
-    # "mobilenet_v3_small" (the paper's); "small_cnn": five stride-2 3x3 conv + BN + ReLU layers
-    # (16, 32, 64, 64, 64 channels), the same stride 32 and token grid, 98 k parameters against
-    # the MobileNet's 927 k: not the paper's network, a fast stand-in for studies on a CPU (session 8:
-    # models/README.md, "Why the student stays far from the expert"). No ImageNet weights.
-    # "small_cnn_s16", "small_cnn_s8": the same with its last one or two layers at stride 1 (4x, 16x the tokens).
-    # "mobilenet_v3_small_s16": the MobileNet with its last stage dilated (stride 16, 4x the tokens).
+    # a name of BACKBONE_SPECS: "mobilenet_v3_small" (the paper's); "small_cnn": five stride-2
+    # 3x3 conv + BN + ReLU layers (16, 32, 64, 64, 64 channels), the same stride 32 and token grid,
+    # 98 k parameters against the MobileNet's 927 k: not the paper's network, a fast stand-in for
+    # studies on a CPU (session 8: models/README.md, "Why the student stays far from the
+    # expert"). No ImageNet weights. The "_s16" / "_s8" names: finer token grids (BACKBONE_SPECS).
     backbone: str = "mobilenet_v3_small"
     # frame history (not in the paper; policy.history): 1 = one frame repeated to the three
     # input channels (the paper); 3 = the frames now, history_step_s and 2·history_step_s ago

@@ -197,6 +197,22 @@ def test_that_the_pinball_loss_is_least_at_the_targets_quantile(q):
     assert abs(grid[int(np.argmin(losses))] - float(np.quantile(targets.numpy(), q))) <= 0.011
 
 
+def test_that_a_training_step_skips_the_decision_and_validation_reports_its_velocity_error():
+    from policy.train import clearance_loss
+
+    net = StudentNet(StudentConfig(image_size_px=S, backbone="small_cnn", head="clearance"))
+    rng = np.random.default_rng(3)
+    out = torch.from_numpy(rng.uniform(-0.4, 2.9, (8, 96)).astype(np.float32))
+    targets = torch.from_numpy(rng.uniform(-0.4, 2.9, (8, 16, 6)).astype(np.float32))
+    st = torch.from_numpy(np.stack([_state(0.0, 2.0, 2.0, 5.0)] * 8))
+    lab = torch.tensor([[1.0, 0.0]]).expand(8, 2)
+    loss_train, vel_train, _ = clearance_loss(net.train(), out, st, lab, targets)
+    loss_eval, vel_eval, _ = clearance_loss(net.eval(), out, st, lab, targets)
+    assert math.isnan(vel_train.item()) and loss_train.item() == loss_eval.item()  # the loss is the same either way
+    decided = net.decode_clearance(out, st)  # unit headings: the squared error of two is at most 4
+    assert vel_eval.item() == pytest.approx(((decided - lab) ** 2).sum(dim=1).mean().item()) and 0.0 <= vel_eval.item() <= 4.0
+
+
 def test_that_the_margin_relaxes_as_the_experts_loop_does_at_a_steps_edge():
     """A best clearance of float32(0.1), a hair above the margin 0.1 of two relaxation steps: the
     expert stops there, so the nearer-to-goal candidate at 0.05 m stays infeasible."""

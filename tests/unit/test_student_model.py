@@ -89,6 +89,14 @@ def test_that_the_path_distance_is_the_segment_distance_to_the_nearest_obstacle(
     assert t0.item() == pytest.approx(0.7 * v0.item()) and v0.item() == pytest.approx(2.0)
 
 
+def _assert_backbones_hold(net: StudentNet, reference) -> None:
+    """Both of ``net``'s backbones hold every tensor of ``reference.features``, by name and value."""
+    want = reference.features.state_dict()
+    for bb in (net.depth_backbone, net.event_backbone):
+        got = bb.state_dict()
+        assert list(got) == list(want) and all(torch.equal(got[k], want[k]) for k in want)
+
+
 def test_that_imagenet_format_weights_load_from_a_local_file(tmp_path):
     torch.manual_seed(1)
     reference = mobilenet_v3_small(weights=None)
@@ -97,9 +105,7 @@ def test_that_imagenet_format_weights_load_from_a_local_file(tmp_path):
     net = StudentNet(StudentConfig(image_size_px=S))
     n = load_backbone_weights(net, path)
     assert n == len([k for k in reference.state_dict() if k.startswith("features.")])
-    for bb in (net.depth_backbone, net.event_backbone):
-        for (k, v), (k2, v2) in zip(bb.state_dict().items(), reference.features.state_dict().items()):
-            assert k == k2 and torch.equal(v, v2)
+    _assert_backbones_hold(net, reference)
     with pytest.raises(FileNotFoundError, match="not found"):
         load_backbone_weights(net, tmp_path / "missing.pth")
     torch.save({"classifier.0.weight": torch.zeros(1)}, tmp_path / "bad.pth")
@@ -118,15 +124,13 @@ def test_that_the_dilated_mobilenet_has_the_papers_tensors_a_6x6_token_grid_at_9
     torch.save(reference.state_dict(), tmp_path / "imagenet.pth")
     net = StudentNet(StudentConfig(image_size_px=96, backbone="mobilenet_v3_small_s16", head="clearance")).eval()
     load_backbone_weights(net, tmp_path / "imagenet.pth")
-    for bb in (net.depth_backbone, net.event_backbone):  # every tensor, the last stage's too
-        got, want = bb.state_dict(), reference.features.state_dict()
-        assert list(got) == list(want) and all(torch.equal(got[k], want[k]) for k in want)
+    _assert_backbones_hold(net, reference)  # every tensor, the last stage's too
     plain, dilated = reference.features.eval(), net.depth_backbone
-    depthwise = dilated[9].block[1][0]  # the last stage's first depthwise conv: stride 1, dilation 2
-    assert (depthwise.stride, depthwise.dilation) == ((1, 1), (2, 2))
-    assert (plain[9].block[1][0].stride, plain[9].block[1][0].dilation) == ((2, 2), (1, 1))
-    x = torch.rand(2, 3, 96, 96)
     last_stage = 9  # features[9:13]: the three 96-channel blocks and the 576-channel conv
+    depthwise = lambda f: f[last_stage].block[1][0]  # noqa: E731  (the stage's first depthwise conv)
+    assert (depthwise(dilated).stride, depthwise(dilated).dilation) == ((1, 1), (2, 2))
+    assert (depthwise(plain).stride, depthwise(plain).dilation) == ((2, 2), (1, 1))
+    x = torch.rand(2, 3, 96, 96)
     assert torch.equal(plain[:last_stage](x), dilated[:last_stage](x))  # stride 16 so far, 6 x 6
     assert plain(x).shape == (2, 576, 3, 3) and dilated(x).shape == (2, 576, 6, 6)
     tokens = net._tokens(net.depth_backbone, x, net.depth_pos)

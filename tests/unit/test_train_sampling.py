@@ -66,3 +66,7 @@ def test_that_a_metrics_file_from_before_lr_end_keeps_its_rows_and_gains_the_new
     _append_metrics(new, {"epoch": 1, "lr_end": 3e-4})
     _append_metrics(new, {"epoch": 2, "lr_end": 3e-5})
     assert pd.read_csv(new).to_dict("list") == {"epoch": [1, 2], "lr_end": [3e-4, 3e-5]}
+    header_only = tmp_path / "header_only.csv"  # a run stopped before its first epoch ended
+    header_only.write_text("epoch,train_loss\n")
+    _append_metrics(header_only, {"epoch": 1, "train_loss": 1.2, "lr_end": 3e-4})
+    assert pd.read_csv(header_only).to_dict("list") == {"epoch": [1], "train_loss": [1.2], "lr_end": [3e-4]}
