@@ -36,14 +36,16 @@ from torch import Tensor
 from policy.experts.common import FeasibilityConfig, ScoreConfig
 from policy.experts.sps import SPS_PRESETS, SpsConfig
 from policy.features import ALT_ERR_NORM_M, COURSE_HALF_WIDTH_M, SPEED_NORM_M_S
+from policy.model import StudentConfig
 
-__all__ = ["CandidateGeometry", "decide", "decide_index", "blocked_share", "mirror_candidates", "CLEARANCE_CLIP_M"]
+__all__ = ["CandidateGeometry", "decide", "decide_index", "heading_xy", "blocked_share", "mirror_candidates", "CLEARANCE_CLIP_M"]
 
 # targets are clipped to this range (m): on a first collected flight the labeller's clearances lay in [-0.24, 3.05]
 # (its broad phase saturates them), the score saturates at ScoreConfig.safety_norm_m = 2 m and
 # the margins that decide are 0.5 m and below
 CLEARANCE_CLIP_M = (-0.5, 3.0)
 _FEAS, _SCORE = FeasibilityConfig(), ScoreConfig()
+_STUDENT = StudentConfig()  # the candidate set's defaults (CandidateGeometry)
 LABELLER_PRESET = SPS_PRESETS["student_xy"]  # the labeller's SPS preset (policy.collect), before --expert-option
 
 
@@ -52,11 +54,12 @@ class CandidateGeometry:
     """The labeller's candidate set: ``n_per_side`` headings from 0 to ``phi_max_rad`` to the
     right (+y), then the same to the left, direction-major as ``policy.experts.sps.sps_angles``
     orders them (θ = 0, then θ = π); ``pieces``: path pieces (FeasibilityConfig.path_samples).
-    The defaults are the depth labeller's (``phi_max_rad=0.75, n_per_direction=8``)."""
+    The defaults are the student's (``StudentConfig.cand_*``, the one place they are written):
+    the depth labeller's ``phi_max_rad=0.75, n_per_direction=8`` and its path pieces."""
 
-    n_per_side: int = 8
-    phi_max_rad: float = 0.75
-    pieces: int = _FEAS.path_samples
+    n_per_side: int = _STUDENT.cand_per_side
+    phi_max_rad: float = _STUDENT.cand_phi_max_rad
+    pieces: int = _STUDENT.cand_pieces
     radius_time_s: float = LABELLER_PRESET["radius_time_s"]  # its sphere: r = max(v_set · this, radius_min_m)
     radius_min_m: float = SpsConfig().radius_min_m
     goal_dist_m: float = 30.0
@@ -87,7 +90,11 @@ def decide(pieces: Tensor, state: Tensor, headings: Tensor, geom: CandidateGeome
 
     ``goal_dist_m`` (B,): the distance from the vehicle to the goal along x where it is known
     (tests); None: ``geom.goal_dist_m``."""
-    psi = headings[decide_index(pieces, state, headings, geom, goal_dist_m)]
+    return heading_xy(headings[decide_index(pieces, state, headings, geom, goal_dist_m)])
+
+
+def heading_xy(psi: Tensor) -> Tensor:
+    """(B,) headings about the course axis, rad -> (B, 2) unit xy (cos ψ, sin ψ)."""
     return torch.stack([torch.cos(psi), torch.sin(psi)], dim=1)
 
 

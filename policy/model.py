@@ -140,7 +140,8 @@ class StudentConfig:
     bin_max_rad: float = 1.3  # the xy labeller's cone (policy.experts.sps SPS_PRESETS["student_xy"])
     # head="clearance" (session 26, policy.clearance): the labeller's candidates, n_per_side
     # headings per side from 0 to cand_phi_max_rad, each path in cand_pieces pieces (the
-    # depth labeller's: phi_max_rad=0.75, n_per_direction=8; FeasibilityConfig.path_samples)
+    # depth labeller's: phi_max_rad=0.75, n_per_direction=8; FeasibilityConfig.path_samples).
+    # policy.clearance.CandidateGeometry takes its defaults from these three.
     cand_per_side: int = 8
     cand_phi_max_rad: float = 0.75
     cand_pieces: int = 6

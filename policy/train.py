@@ -33,7 +33,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from policy.clearance import CLEARANCE_CLIP_M, LABELLER_PRESET, blocked_share, decide_index, mirror_candidates
+from policy.clearance import CLEARANCE_CLIP_M, LABELLER_PRESET, blocked_share, decide_index, heading_xy, mirror_candidates
 from policy.dataset import load_manifest, load_shards
 from policy.features import STATE_DIM
 from policy.history import lag_indices
@@ -220,11 +220,12 @@ def _device(name: str) -> torch.device:
 
 def batch_loss(model: StudentNet, d, b, st, lab, obs, vset, horizon_s: float = 1.0, w_penalty: float = 0.3,
                amp: bool = False, cand: torch.Tensor | None = None, quantile: float | None = None,
-               out: torch.Tensor | None = None):
+               out: torch.Tensor | None = None, decided: torch.Tensor | None = None):
     """(total, velocity MSE, penalty) of one batch, in the form the model's head calls for (policy.loss).
     head="clearance": (the clearances' Huber loss, or with ``quantile`` their pinball loss; the
-    MSE of the decided velocity; 0), ``cand`` the targets (:func:`clearance_loss`). ``out``:
-    the head's output for these inputs where the caller has it already."""
+    MSE of the ``decided`` candidates' velocity, NaN without them; 0), ``cand`` the targets
+    (:func:`clearance_loss`). ``out``: the head's output for these inputs where the caller has
+    it already."""
     if out is None:
         with torch.autocast(device_type=d.device.type, dtype=torch.float16, enabled=amp):
             out = model.head_output(d, b, st)
@@ -232,19 +233,23 @@ def batch_loss(model: StudentNet, d, b, st, lab, obs, vset, horizon_s: float = 1
     if model.cfg.head == "clearance":
         if cand is None:
             raise ValueError("head='clearance' needs the candidate clearances (cand) of the batch")
-        return clearance_loss(model, out, st, lab, cand, quantile)
+        return clearance_loss(model, out, lab, cand, quantile, decided)
     if model.cfg.head == "bins":
         return binned_imitation_loss(out, model.decode_bins(out), model.bin_angles, lab, vset, obs, horizon_s, w_penalty)
     pred = torch.nn.functional.normalize(out, dim=1, eps=1e-6)
     return imitation_loss(pred, lab, vset, obs, horizon_s, w_penalty)
 
 
-def clearance_loss(model: StudentNet, out: torch.Tensor, st, lab, cand: torch.Tensor, quantile: float | None = None):
+def clearance_loss(model: StudentNet, out: torch.Tensor, lab, cand: torch.Tensor, quantile: float | None = None,
+                   decided: torch.Tensor | None = None):
     """(Huber(predicted, clipped target clearances), MSE(decided velocity, label), 0): the
-    clearance head learns the clearances; its decision (policy.clearance) has no gradient, and
-    its velocity error is reported as the other heads' is (in eval mode; NaN while the model
-    trains, where the loop does not read it). ``quantile``: the pinball loss of
-    that quantile instead of the Huber loss (TrainConfig.clearance_quantile)."""
+    clearance head learns the clearances; its decision (policy.clearance) has no gradient.
+    ``decided``: the (B,) candidate indices the decision chose for these outputs
+    (policy.clearance.decide_index, which validation computes once for this and for
+    ``val_chosen_blocked``); the velocity error is their headings' against the labels, as the
+    other heads report theirs, and NaN without them (a training step decides nothing).
+    ``quantile``: the pinball loss of that quantile instead of the Huber loss
+    (TrainConfig.clearance_quantile)."""
     lo, hi = CLEARANCE_CLIP_M
     pred = model.clearances(out)
     target = cand.clamp(lo, hi)
@@ -253,11 +258,11 @@ def clearance_loss(model: StudentNet, out: torch.Tensor, st, lab, cand: torch.Te
     else:
         e = target - pred
         loss = torch.maximum(quantile * e, (quantile - 1.0) * e).mean()
-    if model.training:  # the training loop uses the loss only: no decision per step
+    if decided is None:
         vel = torch.full((), math.nan, device=out.device)
     else:
         with torch.no_grad():
-            vel = ((model.decode_clearance(out, st) - lab) ** 2).sum(dim=1).mean()
+            vel = ((heading_xy(model.cand_headings[decided]) - lab) ** 2).sum(dim=1).mean()
     return loss, vel, torch.zeros((), device=out.device)
 
 
@@ -335,15 +340,17 @@ def _evaluate(model, data: InMemorySamples, cfg: TrainConfig, device) -> dict[st
             d, b, st, lab, obs, vset = data.batch(idx, None, device)
             cand = data.candidates(idx, None, device) if model.cfg.head == "clearance" else None
             out = model.head_output(d, b, st).float()
+            chosen = None
+            if cand is not None:  # one decision per sample, for the velocity error and the blocked share
+                chosen = decide_index(model.clearances(out), st, model.cand_headings, model.cand_geom)
             t, v, p = batch_loss(model, d, b, st, lab, obs, vset, cfg.penalty_horizon_s, cfg.penalty_weight, cand=cand,
-                                 quantile=cfg.clearance_quantile, out=out)
+                                 quantile=cfg.clearance_quantile, out=out, decided=chosen)
             n = len(idx)
             parts = [t.item(), v.item(), p.item()]
             if cand is not None:
-                geom, hd = model.cand_geom, model.cand_headings
                 target = cand.clamp(*CLEARANCE_CLIP_M)
-                parts += [blocked_share(decide_index(model.clearances(out), st, hd, geom), cand),
-                          blocked_share(decide_index(target, st, hd, geom), cand)]
+                parts += [blocked_share(chosen, cand),
+                          blocked_share(decide_index(target, st, model.cand_headings, model.cand_geom), cand)]
             for k, x in zip(keys, parts):
                 sums[k] += x * n
     return {k: x / len(data) for k, x in sums.items()}

@@ -189,10 +189,9 @@ def test_that_the_pinball_loss_is_least_at_the_targets_quantile(q):
 
     net = StudentNet(StudentConfig(image_size_px=S, backbone="small_cnn", head="clearance"))
     targets = torch.from_numpy(np.random.default_rng(1).uniform(-0.4, 2.9, (200, 16, 6)).astype(np.float32))
-    st = torch.from_numpy(np.stack([_state(0.0, 2.0, 2.0, 5.0)] * 200))
     lab = torch.tensor([[1.0, 0.0]]).expand(200, 2)
     grid = np.linspace(-0.5, 3.0, 351)  # 0.01 m steps
-    losses = [clearance_loss(net, torch.full((200, 96), float(c)), st, lab, targets, q)[0].item() for c in grid]
+    losses = [clearance_loss(net, torch.full((200, 96), float(c)), lab, targets, q)[0].item() for c in grid]
     # a constant prediction's pinball loss is least at the q-quantile of the targets, to the grid's step
     assert abs(grid[int(np.argmin(losses))] - float(np.quantile(targets.numpy(), q))) <= 0.011
 
@@ -206,11 +205,13 @@ def test_that_a_training_step_skips_the_decision_and_validation_reports_its_velo
     targets = torch.from_numpy(rng.uniform(-0.4, 2.9, (8, 16, 6)).astype(np.float32))
     st = torch.from_numpy(np.stack([_state(0.0, 2.0, 2.0, 5.0)] * 8))
     lab = torch.tensor([[1.0, 0.0]]).expand(8, 2)
-    loss_train, vel_train, _ = clearance_loss(net.train(), out, st, lab, targets)
-    loss_eval, vel_eval, _ = clearance_loss(net.eval(), out, st, lab, targets)
+    loss_train, vel_train, _ = clearance_loss(net, out, lab, targets)  # a training step: no decision
+    chosen = decide_index(net.clearances(out), st, net.cand_headings, net.cand_geom)
+    loss_eval, vel_eval, _ = clearance_loss(net, out, lab, targets, decided=chosen)  # validation's
     assert math.isnan(vel_train.item()) and loss_train.item() == loss_eval.item()  # the loss is the same either way
     decided = net.decode_clearance(out, st)  # unit headings: the squared error of two is at most 4
     assert vel_eval.item() == pytest.approx(((decided - lab) ** 2).sum(dim=1).mean().item()) and 0.0 <= vel_eval.item() <= 4.0
+    assert vel_eval.item() > 0.01  # these random clearances decide some dodges (0.073 here): the error is not trivially 0
 
 
 def test_that_the_margin_relaxes_as_the_experts_loop_does_at_a_steps_edge():
