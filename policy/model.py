@@ -53,7 +53,7 @@ from torchvision.models import mobilenet_v3_small
 
 from policy.features import MIRROR_SIGNS, STATE_DIM
 
-__all__ = ["StudentConfig", "StudentNet", "VARIANTS", "HEADS", "STATE_INPUTS", "BackboneSpec", "BACKBONE_SPECS", "BACKBONES",
+__all__ = ["StudentConfig", "StudentNet", "ColumnClearanceHead", "candidate_column_weights", "VARIANTS", "HEADS", "STATE_INPUTS", "BackboneSpec", "BACKBONE_SPECS", "BACKBONES",
            "BACKBONE_STRIDE_PX", "make_backbone", "load_backbone_weights", "mirror_inputs"]
 
 VARIANTS = ("fusion", "depth2event", "event2depth", "depth_only", "event_only")
@@ -145,6 +145,11 @@ class StudentConfig:
     cand_per_side: int = 8
     cand_phi_max_rad: float = 0.75
     cand_pieces: int = 6
+    # head="clearance": "mlp" (session 26): the head MLP maps all fused tokens and the state to
+    # every candidate's clearances; "columns" (session 29, ColumnClearanceHead): one small MLP,
+    # shared by the candidates, reads the fused tokens of the image column that the candidate's
+    # heading looks through, the tokens' mean and the state
+    clearance_head: str = "mlp"
     # a name of BACKBONE_SPECS: "mobilenet_v3_small" (the paper's); "small_cnn": five stride-2
     # 3x3 conv + BN + ReLU layers (16, 32, 64, 64, 64 channels), the same stride 32 and token grid,
     # 98 k parameters against the MobileNet's 927 k: not the paper's network, a fast stand-in for
@@ -172,6 +177,11 @@ class StudentConfig:
                 raise ValueError(f"head='clearance' decides from state features 7-9 (v_set, altitude error, course y): "
                                  f"state_dim must be {STATE_DIM}, got {self.state_dim}")
             self.candidates()  # checks the candidate fields
+        if self.clearance_head not in ("mlp", "columns"):
+            raise ValueError(f"clearance_head must be 'mlp' or 'columns', got {self.clearance_head!r}")
+        if self.clearance_head == "columns" and (self.head != "clearance" or self.pooling != "flatten"):
+            raise ValueError(f"clearance_head='columns' reads the fused tokens in place: it needs head='clearance' and "
+                             f"pooling='flatten', got head={self.head!r}, pooling={self.pooling!r}")
         if self.pooling not in ("flatten", "mean"):
             raise ValueError(f"pooling must be 'flatten' or 'mean', got {self.pooling!r}")
         if self.state_inputs not in STATE_INPUTS:
@@ -238,6 +248,69 @@ class CrossAttention(nn.Module):
         return w @ v  # (B, T, d)
 
 
+def candidate_column_weights(cfg: StudentConfig) -> Tensor:
+    """(C, w) weights that linearly interpolate a token column at each candidate heading's image
+    column. The candidates are level headings ψ about the course axis, and the vehicle holds its
+    yaw along it, so ψ looks through the column u = S/2 · (1 + tan ψ / tan(hfov/2)) of the S-px
+    network input (perception.camera.DEFAULT_CAMERA's horizontal field of view; +ψ = +y = right
+    in the image). A token j covers pixels [j·s, (j+1)·s) of a stride-s map; outside the first and
+    last token centres the nearest one is taken."""
+    from perception.camera import DEFAULT_CAMERA
+
+    cam = DEFAULT_CAMERA
+    tan_half_h = cam.width_px / cam.height_px * math.tan(math.radians(cam.vfov_deg) / 2)
+    s, stride = cfg.image_size_px, BACKBONE_STRIDE_PX[cfg.backbone]
+    w = s // stride
+    u = s / 2 * (1 + torch.tan(cfg.candidates().headings_rad().double()) / tan_half_h)  # (C,) px
+    t = (u / stride - 0.5).clamp(0, w - 1)  # fractional token index
+    lo = t.floor().long().clamp(max=w - 2) if w > 1 else torch.zeros_like(t, dtype=torch.long)
+    frac = t - lo
+    out = torch.zeros(len(t), w, dtype=torch.float64)
+    out[torch.arange(len(t)), lo] = 1 - frac
+    if w > 1:
+        out[torch.arange(len(t)), lo + 1] += frac
+    return out.float()
+
+
+class ColumnClearanceHead(nn.Module):
+    """head="clearance", clearance_head="columns" (session 29; not in the paper): the clearances
+    of candidate c from the fused tokens of the image column its heading looks through.
+
+        fused tokens (B, h, w, d) ─ interpolate at c's column ─► (B, C, h·d) ─┐
+        their mean (B, d), the state MLP's output, (cos ψ_c, sin ψ_c) ──────── concat
+        one MLP, shared by the C candidates ─► (B, C, J) clearances ─► (B, C·J)
+
+    Why: the head MLP of clearance_head="mlp" learns each candidate's clearances from all tokens
+    with its own weights, so each weight sees one candidate's targets. A candidate's path is a
+    level ray along its heading, and what blocks it is mostly in that column; sharing one MLP over
+    the columns gives each weight the targets of all 16 candidates and mirror symmetry for free.
+    The tokens' mean keeps what lies beside the column (the paths start from the velocity and
+    curve), and the state carries the velocity. Input: :meth:`StudentNet.head_output`'s concat,
+    the fused tokens flattened in row-major token order followed by the state MLP's output."""
+
+    def __init__(self, cfg: StudentConfig) -> None:
+        super().__init__()
+        self.side = cfg.image_size_px // BACKBONE_STRIDE_PX[cfg.backbone]
+        self.d, self.pieces = cfg.attn_dim, cfg.cand_pieces
+        psi = cfg.candidates().headings_rad()
+        self.register_buffer("col_weights", candidate_column_weights(cfg), persistent=False)  # (C, w)
+        self.register_buffer("heading_feat", torch.stack([torch.cos(psi), torch.sin(psi)], 1), persistent=False)  # (C, 2)
+        n_in = self.side * self.d + self.d + cfg.state_hidden + 2
+        self.mlp = nn.Sequential(nn.Linear(n_in, cfg.head_hidden), nn.ReLU(), nn.Linear(cfg.head_hidden, cfg.head_hidden),
+                                 nn.ReLU(), nn.Linear(cfg.head_hidden, self.pieces))
+
+    def forward(self, x: Tensor) -> Tensor:
+        h = w = self.side
+        n_tok = h * w * self.d
+        tok = x[:, :n_tok].reshape(-1, h, w, self.d)  # (B, h, w, d)
+        state = x[:, n_tok:]  # (B, state_hidden)
+        c = self.col_weights.shape[0]
+        col = torch.einsum("cw,bhwd->bchd", self.col_weights, tok).flatten(2)  # (B, C, h·d)
+        ctx = torch.cat([tok.mean(dim=(1, 2)), state], dim=1)[:, None].expand(-1, c, -1)  # (B, C, d + state_hidden)
+        feat = torch.cat([col, ctx, self.heading_feat[None].expand(col.shape[0], -1, -1)], dim=2)
+        return self.mlp(feat).flatten(1)  # (B, C·J), candidate-major as StudentNet.clearances reads it
+
+
 def mirror_inputs(depth: Tensor, bem: Tensor, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """The left/right mirror image of a student's inputs (y -> -y): images (..., S, S) flipped
     across their width, state features (B, n) times ``policy.features.MIRROR_SIGNS[:n]``. The
@@ -275,8 +348,11 @@ class StudentNet(nn.Module):
         mask[list(i for i in STATE_INPUTS[cfg.state_inputs] if i < cfg.state_dim)] = 1.0
         self.register_buffer("state_mask", mask, persistent=False)
         self.state_mlp = nn.Sequential(nn.Linear(cfg.state_dim, cfg.state_hidden), nn.ReLU(), nn.Linear(cfg.state_hidden, cfg.state_hidden), nn.ReLU())
-        self.head = nn.Sequential(nn.Linear(cfg.fused_dim + cfg.state_hidden, cfg.head_hidden), nn.ReLU(),
-                                  nn.Linear(cfg.head_hidden, cfg.head_outputs))
+        if cfg.clearance_head == "columns":
+            self.head = ColumnClearanceHead(cfg)
+        else:
+            self.head = nn.Sequential(nn.Linear(cfg.fused_dim + cfg.state_hidden, cfg.head_hidden), nn.ReLU(),
+                                      nn.Linear(cfg.head_hidden, cfg.head_outputs))
         self.register_buffer("bin_angles", cfg.bin_angles_rad(), persistent=False)
         self.cand_geom = cfg.candidates() if cfg.head == "clearance" else None
         if self.cand_geom is not None:

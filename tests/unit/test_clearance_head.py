@@ -136,14 +136,67 @@ def test_that_the_clearance_student_gives_unit_velocities_and_refuses_a_cut_stat
         StudentConfig(head="clearance", state_dim=9)
 
 
-def test_that_a_clearance_student_trains_exports_with_parity_and_a_dataset_without_clearances_is_refused(flight, tmp_path):
+def test_that_each_candidate_looks_through_the_image_column_of_its_heading():
+    from perception.camera import DEFAULT_CAMERA
+    from policy.model import candidate_column_weights
+
+    cfg = StudentConfig(image_size_px=96, backbone="small_cnn_s16", head="clearance", clearance_head="columns")
+    w = candidate_column_weights(cfg)  # (16, 6): 6 token columns of 16 px
+    psi = cfg.candidates().headings_rad().double()
+    assert w.shape == (16, 6) and torch.allclose(w.sum(1), torch.ones(16)) and bool((w >= 0).all())
+    centre = (w.double() * torch.arange(6)).sum(1)  # the interpolated token index
+    tan_half_h = DEFAULT_CAMERA.width_px / DEFAULT_CAMERA.height_px * math.tan(math.radians(DEFAULT_CAMERA.vfov_deg) / 2)
+    u = 48 * (1 + torch.tan(psi) / tan_half_h)  # the heading's pixel column at 96 px (86 deg across)
+    expected = (u / 16 - 0.5).clamp(0, 5)
+    torch.testing.assert_close(centre, expected, atol=1e-6, rtol=0)
+    assert centre[0] == 2.5 and centre[8] == 2.5  # straight on: between the two middle columns
+    torch.testing.assert_close(centre[:8] + centre[8:], torch.full((8,), 5.0, dtype=torch.float64))  # mirror images
+    assert bool((centre[1:8].diff() > 0).all())  # to the right, farther right
+    assert centre[7] == 5.0  # 0.75 rad is 0.2 px inside the image's right edge: the last column
+
+
+def test_that_a_column_head_reads_each_candidates_column_and_shares_one_mlp():
+    from policy.model import ColumnClearanceHead
+
+    cfg = StudentConfig(image_size_px=96, backbone="small_cnn_s16", head="clearance", clearance_head="columns",
+                        state_inputs="vel_speed_alt_y")
+    head = ColumnClearanceHead(cfg).eval()
+    side, d = 6, cfg.attn_dim
+    with torch.no_grad():  # silence the tokens' mean and the state, so only the candidate's column reaches it
+        head.mlp[0].weight[:, side * d:side * d + d + cfg.state_hidden] = 0.0
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(2, side * side * d + cfg.state_hidden, generator=g)
+    tok = x[:, :side * side * d].reshape(2, side, side, d)
+    for j in range(side):
+        t2 = tok.clone()
+        t2[:, :, j] += torch.randn(2, side, d, generator=g)  # every row of token column j
+        x2 = torch.cat([t2.flatten(1), x[:, side * side * d:]], 1)
+        with torch.no_grad():
+            changed = (head(x2) - head(x)).reshape(2, 16, 6).abs().amax(dim=(0, 2)) > 1e-6
+        assert changed.tolist() == (head.col_weights[:, j] > 0).tolist(), j
+    # one MLP for all: two candidates given the same column and heading features answer alike
+    with torch.no_grad():
+        head.col_weights[3] = head.col_weights[10]
+        head.heading_feat[3] = head.heading_feat[10]
+        out = head(x).reshape(2, 16, 6)
+    torch.testing.assert_close(out[:, 3], out[:, 10])
+    with pytest.raises(ValueError, match="clearance_head='columns'.*head='clearance'"):
+        StudentConfig(head="bins", clearance_head="columns")
+    with pytest.raises(ValueError, match="clearance_head must be"):
+        StudentConfig(head="clearance", clearance_head="rows")
+
+
+@pytest.mark.parametrize("clearance_head", ["mlp", "columns"])
+def test_that_a_clearance_student_trains_exports_with_parity_and_a_dataset_without_clearances_is_refused(flight, tmp_path,
+                                                                                                        clearance_head):
     from policy.export import check_parity, export_onnx, load_student
     from policy.train import TrainConfig, train
 
     data, _, a = flight
     cfg = TrainConfig(dataset_dir=data, out_dir=tmp_path / "run", epochs=2, batch_size=16, max_steps_per_epoch=6,
                       val_fraction=0.0, num_threads=2,
-                      model=StudentConfig(image_size_px=S, backbone="small_cnn", head="clearance", state_inputs="vel_speed_alt_y"))
+                      model=StudentConfig(image_size_px=S, backbone="small_cnn", head="clearance", state_inputs="vel_speed_alt_y",
+                                          clearance_head=clearance_head))
     row = train(cfg, progress=False)
     assert math.isfinite(row["train_loss"]) and row["train_loss"] > 0
     model = load_student(tmp_path / "run" / "checkpoint.pt")
