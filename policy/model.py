@@ -34,7 +34,9 @@ one mode. On the validation split of the final session-6 dataset, for labels wit
 and dodged 0.25 on average (labels 0.77); the shipped bins student 71 % and 0.42
 (models/README.md). ``"clearance"`` (session 26, policy.clearance): the head regresses the
 labeller's clearance of each of its candidate paths, piece by piece, and the labeller's own
-score and margin rule pick the heading inside the graph. The I/O signature and the ONNX output
+score and margin rule pick the heading inside the graph; with ``clearance_head="columns"``
+(session 29, :class:`ColumnClearanceHead`) one MLP shared by the candidates reads, for each, the
+fused tokens of the image column its heading looks through. The I/O signature and the ONNX output
 (``velocity_xy``) are the same for every head.
 
 ImageNet weights load from a local torchvision MobileNet-V3-Small state-dict file; nothing is
