@@ -54,8 +54,9 @@ class CandidateGeometry:
     """The labeller's candidate set: ``n_per_side`` headings from 0 to ``phi_max_rad`` to the
     right (+y), then the same to the left, direction-major as ``policy.experts.sps.sps_angles``
     orders them (θ = 0, then θ = π); ``pieces``: path pieces (FeasibilityConfig.path_samples).
-    The defaults are the student's (``StudentConfig.cand_*``, the one place they are written):
-    the depth labeller's ``phi_max_rad=0.75, n_per_direction=8`` and its path pieces."""
+    The defaults are the student's (``StudentConfig.cand_*``): the depth labeller's
+    ``phi_max_rad=0.75, n_per_direction=8`` and its path pieces, which must equal
+    ``FeasibilityConfig.path_samples``, the pieces ``cand.npy`` records (tested)."""
 
     n_per_side: int = _STUDENT.cand_per_side
     phi_max_rad: float = _STUDENT.cand_phi_max_rad

@@ -253,18 +253,19 @@ class CrossAttention(nn.Module):
 def candidate_column_weights(cfg: StudentConfig) -> Tensor:
     """(C, w) weights that linearly interpolate a token column at each candidate heading's image
     column. The candidates are level headings ψ about the course axis, and the vehicle holds its
-    yaw along it, so ψ looks through the column u = S/2 · (1 + tan ψ / tan(hfov/2)) of the S-px
-    network input (perception.camera.DEFAULT_CAMERA's horizontal field of view; +ψ = +y = right
-    in the image). A token j covers pixels [j·s, (j+1)·s) of a stride-s map; outside the first and
-    last token centres the nearest one is taken."""
+    yaw along it, so ψ looks through u = S/2 · (1 + tan ψ / tan(hfov/2)) in continuous pixel
+    coordinates of the S-px network input (+ψ = +y = right in the image). The network input is
+    a resize of perception.camera.DEFAULT_CAMERA's frame (policy.export's preprocessing
+    contract), so its field of view is that camera's. Token j's receptive field is centred on
+    pixel j·s of a stride-s map (every conv of both backbone families pads by (k - 1)/2 times
+    its dilation), at u = j·s + 0.5; outside the first and last token centres the nearest is taken."""
     from perception.camera import DEFAULT_CAMERA
 
-    cam = DEFAULT_CAMERA
-    tan_half_h = cam.width_px / cam.height_px * math.tan(math.radians(cam.vfov_deg) / 2)
+    tan_half_h = math.tan(math.radians(DEFAULT_CAMERA.hfov_deg) / 2)
     s, stride = cfg.image_size_px, BACKBONE_STRIDE_PX[cfg.backbone]
     w = s // stride
     u = s / 2 * (1 + torch.tan(cfg.candidates().headings_rad().double()) / tan_half_h)  # (C,) px
-    t = (u / stride - 0.5).clamp(0, w - 1)  # fractional token index
+    t = ((u - 0.5) / stride).clamp(0, w - 1)  # fractional token index
     lo = t.floor().long().clamp(max=w - 2) if w > 1 else torch.zeros_like(t, dtype=torch.long)
     frac = t - lo
     out = torch.zeros(len(t), w, dtype=torch.float64)
@@ -285,9 +286,13 @@ class ColumnClearanceHead(nn.Module):
     Why: the head MLP of clearance_head="mlp" learns each candidate's clearances from all tokens
     with its own weights, so each weight sees one candidate's targets. A candidate's path is a
     level ray along its heading, and what blocks it is mostly in that column; sharing one MLP over
-    the columns gives each weight the targets of all 16 candidates and mirror symmetry for free.
-    The tokens' mean keeps what lies beside the column (the paths start from the velocity and
-    curve), and the state carries the velocity. Input: :meth:`StudentNet.head_output`'s concat,
+    the columns gives each weight the targets of all 16 candidates. (It is not exactly left/right
+    symmetric: the backbones' padded stride-2 convs centre token j on pixel j·s, so the token
+    grid sits half a stride left of the image's centre.) A fused token of a cross-attention
+    variant is the other modality's values mixed by that position's query, so a column reads
+    what its queries attended to, not only its own pixels. The tokens' mean keeps what lies
+    beside the column (the paths start from the velocity and curve), and the state carries the
+    velocity. Input: :meth:`StudentNet.head_output`'s concat,
     the fused tokens flattened in row-major token order followed by the state MLP's output."""
 
     def __init__(self, cfg: StudentConfig) -> None:

@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """How well does a clearance-head student predict its candidates' clearances, and where do its choices go wrong?
 
-On the validation split of ``tools/train`` (the same scenes, fraction and seed), for a
-``--head clearance`` checkpoint (policy.clearance):
+On the validation split of the checkpoint's ``tools/train`` run (its fraction and seed, read
+from ``train_info.json`` beside the checkpoint; ``--seed`` and ``--val-fraction`` otherwise), for
+a ``--head clearance`` checkpoint (policy.clearance):
 
-1. R² per path piece of the predicted clearances against the recorded ones (both clipped to
-   ``CLEARANCE_CLIP_M``, as training clips its targets), and the mean absolute error;
+1. R² per path piece of the predicted clearances against the recorded ones (the recorded ones
+   clipped to ``CLEARANCE_CLIP_M``, as training clips its targets), and the mean absolute error;
 2. for the student's decision and for the labeller's rule on the recorded clearances: the share
    of samples whose chosen candidate is blocked (a recorded clearance <= 0 m on some piece: the
    ``val_chosen_blocked`` and ``val_label_blocked`` of ``metrics.csv``), and the share first
@@ -22,6 +23,7 @@ grid and longer training for the clearance head"); this tool is those scripts, c
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -66,19 +68,34 @@ def neighbour_min(p: Tensor, n_per_side: int) -> Tensor:
     return out
 
 
+def run_split(checkpoint: Path) -> tuple[int, float]:
+    """(seed, val_fraction) of the run that wrote ``checkpoint``: its ``train_info.json``
+    (policy.train writes the config there, values as strings), else tools/train's defaults."""
+    defaults = TrainConfig(dataset_dir=Path("."), out_dir=Path("."))
+    info = Path(checkpoint).parent / "train_info.json"
+    if not info.exists():
+        return defaults.seed, defaults.val_fraction
+    cfg = json.loads(info.read_text()).get("train_config", {})
+    return int(cfg.get("seed", defaults.seed)), float(cfg.get("val_fraction", defaults.val_fraction))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, required=True, help="the dataset the checkpoint was trained on")
     ap.add_argument("--checkpoint", type=Path, required=True, help="a tools/train checkpoint of a --head clearance student")
+    ap.add_argument("--seed", type=int, help="the run's split seed (default: its train_info.json's, else tools/train's)")
+    ap.add_argument("--val-fraction", type=float, help="the run's validation fraction (default: as --seed)")
     ap.add_argument("--batch", type=int, default=256)
     a = ap.parse_args()
     torch.set_num_threads(2)
     net = load_student(a.checkpoint)
     if net.cfg.head != "clearance":
         raise SystemExit(f"{a.checkpoint}: head {net.cfg.head!r}; this tool reads clearance-head students")
-    defaults = TrainConfig(dataset_dir=a.data, out_dir=Path("."))
+    seed, fraction = run_split(a.checkpoint)
+    seed = seed if a.seed is None else a.seed
+    fraction = fraction if a.val_fraction is None else a.val_fraction
     manifest = load_manifest(a.data, image_size_px=net.cfg.image_size_px)
-    _, val = split_by_scene(manifest.shards, defaults.val_fraction, defaults.seed)
+    _, val = split_by_scene(manifest.shards, fraction, seed)
     va = InMemorySamples(load_shards(manifest, names=val), net.cfg.state_dim, net.cfg.history_frames, net.cfg.history_step_s)
     if va.cand is None:
         raise SystemExit(f"{a.data}: its validation shards have no cand.npy (collected before session 26?)")
@@ -93,7 +110,8 @@ def main() -> int:
     true = torch.from_numpy(np.clip(va.cand, *CLEARANCE_CLIP_M).astype(np.float32))
     geom, headings = net.cand_geom, net.cand_headings
     r2 = r2_per_piece(pred.numpy(), true.numpy())
-    print(f"{len(va)} validation samples of {len(val)} flights; {geom.n_candidates} candidates x {geom.pieces} pieces")
+    print(f"{len(va)} validation samples of {len(val)} flights (split seed {seed}, fraction {fraction:g}); "
+          f"{geom.n_candidates} candidates x {geom.pieces} pieces")
     print("R² per piece:", " ".join(f"{x:.3f}" for x in r2))
     print("mean |error| per piece, m:", " ".join(f"{x:.3f}" for x in (pred - true).abs().mean((0, 1)).tolist()))
     print(f"\n{'decision':>26} {'blocked':>8}  first blocked on piece 1..{geom.pieces}")

@@ -80,6 +80,8 @@ def test_that_the_decision_on_a_recorded_flights_candidate_clearances_is_its_lab
     geom = CandidateGeometry()
     cand = np.asarray(a["cand"])
     assert cand.shape == (len(a["label"]), geom.n_candidates, geom.pieces)
+    # the student's candidate set is the labeller's: its headings and the feasibility check's path pieces
+    assert geom == StudentConfig().candidates() and geom.pieces == FeasibilityConfig().path_samples
     assert manifest.shards[0]["files"].keys() >= {"cand", "label"}
     st, c = torch.from_numpy(np.array(a["state"])), torch.from_numpy(cand.copy())
     exact = decide(c, st, geom.headings_rad(), geom, torch.from_numpy(GOAL_X_M - np.array(a["meta"][:, 1]))).numpy()
@@ -139,20 +141,36 @@ def test_that_the_clearance_student_gives_unit_velocities_and_refuses_a_cut_stat
 def test_that_each_candidate_looks_through_the_image_column_of_its_heading():
     from perception.camera import DEFAULT_CAMERA
     from policy.model import candidate_column_weights
+    from sitl.frames import R_CAM_FROM_BODY
 
     cfg = StudentConfig(image_size_px=96, backbone="small_cnn_s16", head="clearance", clearance_head="columns")
     w = candidate_column_weights(cfg)  # (16, 6): 6 token columns of 16 px
-    psi = cfg.candidates().headings_rad().double()
+    psi = cfg.candidates().headings_rad().double().numpy()
     assert w.shape == (16, 6) and torch.allclose(w.sum(1), torch.ones(16)) and bool((w >= 0).all())
-    centre = (w.double() * torch.arange(6)).sum(1)  # the interpolated token index
-    tan_half_h = DEFAULT_CAMERA.width_px / DEFAULT_CAMERA.height_px * math.tan(math.radians(DEFAULT_CAMERA.vfov_deg) / 2)
-    u = 48 * (1 + torch.tan(psi) / tan_half_h)  # the heading's pixel column at 96 px (86 deg across)
-    expected = (u / 16 - 0.5).clamp(0, 5)
-    torch.testing.assert_close(centre, expected, atol=1e-6, rtol=0)
-    assert centre[0] == 2.5 and centre[8] == 2.5  # straight on: between the two middle columns
-    torch.testing.assert_close(centre[:8] + centre[8:], torch.full((8,), 5.0, dtype=torch.float64))  # mirror images
-    assert bool((centre[1:8].diff() > 0).all())  # to the right, farther right
-    assert centre[7] == 5.0  # 0.75 rad is 0.2 px inside the image's right edge: the last column
+    assert int((w > 0).sum(1).max()) <= 2  # at most two neighbouring columns each
+    centre = (w.double() * torch.arange(6)).sum(1).numpy()  # the interpolated token index
+    # the camera's own projection of a point 10 m along each heading (body frame: x forward, y right)
+    p_body = np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], 1) * 10.0
+    u_96 = DEFAULT_CAMERA.project((R_CAM_FROM_BODY @ p_body.T).T)[:, 0] * 96 / DEFAULT_CAMERA.width_px
+    # token j of the stride-16 map is centred on pixel 16 j (u = 16 j + 0.5): measured below
+    np.testing.assert_allclose(centre, np.clip((u_96 - 0.5) / 16, 0, 5), atol=1e-6)
+    assert bool((np.diff(centre[:8]) >= 0).all()) and bool((np.diff(centre[8:]) <= 0).all())  # right is right
+    assert centre[4] > centre[0] + 1 and centre[12] < centre[0] - 1  # 0.4 rad: a token or more off the middle
+    assert centre[7] == 5.0 and centre[15] == 0.0  # 0.75 rad is just inside the image's edges: the outer columns
+    # where the backbone really centres its tokens: the centroid of the input columns' gradient on
+    # token column j (the receptive field, 63 px wide, lies inside the image for j = 2, 3, 4)
+    net = StudentNet(StudentConfig(image_size_px=96, backbone="small_cnn_s16")).eval()
+    for m in net.depth_backbone.modules():  # a smooth, sign-free response: no ReLU dead zones, BN as identity
+        if isinstance(m, torch.nn.ReLU):
+            m.forward = lambda x: x  # type: ignore[method-assign]
+        if isinstance(m, torch.nn.Conv2d):
+            torch.nn.init.constant_(m.weight, 1.0)
+    img = torch.zeros(1, 3, 96, 96, requires_grad=True)
+    f = net.depth_backbone(img)  # (1, 64, 6, 6)
+    for j in (2, 3, 4):
+        (g,) = torch.autograd.grad(f[0, :, :, j].sum(), img, retain_graph=True)
+        col = g[0].sum(dim=(0, 1)).double()  # (96,) per input column
+        assert float((col * torch.arange(96)).sum() / col.sum()) == pytest.approx(16 * j, abs=1e-6), j
 
 
 def test_that_a_column_head_reads_each_candidates_column_and_shares_one_mlp():
