@@ -266,13 +266,7 @@ def candidate_column_weights(cfg: StudentConfig) -> Tensor:
     w = s // stride
     u = s / 2 * (1 + torch.tan(cfg.candidates().headings_rad().double()) / tan_half_h)  # (C,) px
     t = ((u - 0.5) / stride).clamp(0, w - 1)  # fractional token index
-    lo = t.floor().long().clamp(max=w - 2) if w > 1 else torch.zeros_like(t, dtype=torch.long)
-    frac = t - lo
-    out = torch.zeros(len(t), w, dtype=torch.float64)
-    out[torch.arange(len(t)), lo] = 1 - frac
-    if w > 1:
-        out[torch.arange(len(t)), lo + 1] += frac
-    return out.float()
+    return (1 - (t[:, None] - torch.arange(w)).abs()).clamp(min=0).float()  # linear interpolation: a hat per token
 
 
 class ColumnClearanceHead(nn.Module):
@@ -299,9 +293,10 @@ class ColumnClearanceHead(nn.Module):
         super().__init__()
         self.side = cfg.image_size_px // BACKBONE_STRIDE_PX[cfg.backbone]
         self.d, self.pieces = cfg.attn_dim, cfg.cand_pieces
-        psi = cfg.candidates().headings_rad()
+        from policy.clearance import heading_xy
+
         self.register_buffer("col_weights", candidate_column_weights(cfg), persistent=False)  # (C, w)
-        self.register_buffer("heading_feat", torch.stack([torch.cos(psi), torch.sin(psi)], 1), persistent=False)  # (C, 2)
+        self.register_buffer("heading_feat", heading_xy(cfg.candidates().headings_rad()), persistent=False)  # (C, 2)
         n_in = self.side * self.d + self.d + cfg.state_hidden + 2
         self.mlp = nn.Sequential(nn.Linear(n_in, cfg.head_hidden), nn.ReLU(), nn.Linear(cfg.head_hidden, cfg.head_hidden),
                                  nn.ReLU(), nn.Linear(cfg.head_hidden, self.pieces))

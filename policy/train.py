@@ -40,8 +40,10 @@ from policy.history import lag_indices
 from policy.loss import binned_imitation_loss, imitation_loss
 from policy.model import StudentConfig, StudentNet, load_backbone_weights, mirror_inputs
 
-__all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene", "init_from_checkpoint", "InMemorySamples", "batch_loss",
-           "late_sample_weights", "lr_at_step"]
+__all__ = ["TrainConfig", "PRESETS", "train", "split_by_scene", "run_split", "init_from_checkpoint", "InMemorySamples",
+           "batch_loss", "late_sample_weights", "lr_at_step"]
+
+TRAIN_INFO = "train_info.json"  # a run's config and sample counts, beside its checkpoints (train, run_split)
 
 
 @dataclass(frozen=True)
@@ -132,6 +134,17 @@ def split_by_scene(shards: list[dict], val_fraction: float, seed: int) -> tuple[
     train = [s["name"] for s in shards if s["scene"] not in val_scenes]
     val = [s["name"] for s in shards if s["scene"] in val_scenes]
     return train, val
+
+
+def run_split(checkpoint: str | Path) -> tuple[int, float]:
+    """(seed, val_fraction) of the run that wrote ``checkpoint``, from the ``train_info.json``
+    :func:`train` writes beside it (its values as strings); TrainConfig's defaults where the run
+    left none. A tool that scores a checkpoint on "its" validation scenes calls
+    ``split_by_scene(shards, fraction, seed)`` with these."""
+    defaults = TrainConfig(dataset_dir=Path("."), out_dir=Path("."))
+    info = Path(checkpoint).parent / TRAIN_INFO
+    cfg = json.loads(info.read_text()).get("train_config", {}) if info.exists() else {}
+    return int(cfg.get("seed", defaults.seed)), float(cfg.get("val_fraction", defaults.val_fraction))
 
 
 def late_sample_weights(shards: dict[str, dict[str, np.ndarray]], outcomes: dict[str, str], weight: float,
@@ -457,7 +470,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         metrics_path.unlink()
     meta = {"train_config": {k: str(v) for k, v in asdict(cfg).items()}, "model": cfg.model.to_dict(),
             "n_train": len(tr), "n_val": len(va), "train_shards": len(train_names), "val_shards": len(val_names)}
-    (out / "train_info.json").write_text(json.dumps(meta, indent=1))
+    (out / TRAIN_INFO).write_text(json.dumps(meta, indent=1))
     row: dict = {}
     n_steps = math.ceil(len(tr) / cfg.batch_size)
     if cfg.max_steps_per_epoch:

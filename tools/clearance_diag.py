@@ -2,7 +2,7 @@
 """How well does a clearance-head student predict its candidates' clearances, and where do its choices go wrong?
 
 On the validation split of the checkpoint's ``tools/train`` run (its fraction and seed, read
-from ``train_info.json`` beside the checkpoint; ``--seed`` and ``--val-fraction`` otherwise), for
+from ``train_info.json`` beside the checkpoint, ``policy.train.run_split``; ``--seed`` and ``--val-fraction`` otherwise), for
 a ``--head clearance`` checkpoint (policy.clearance):
 
 1. R² per path piece of the predicted clearances against the recorded ones (the recorded ones
@@ -23,7 +23,6 @@ grid and longer training for the clearance head"); this tool is those scripts, c
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -36,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from policy.clearance import CLEARANCE_CLIP_M, blocked_share, decide_index  # noqa: E402
 from policy.dataset import load_manifest, load_shards  # noqa: E402
 from policy.export import load_student  # noqa: E402
-from policy.train import InMemorySamples, TrainConfig, split_by_scene  # noqa: E402
+from policy.train import InMemorySamples, run_split, split_by_scene  # noqa: E402
 
 LOWERED_M = (0.1, 0.2, 0.3)
 
@@ -66,17 +65,6 @@ def neighbour_min(p: Tensor, n_per_side: int) -> Tensor:
     out[:, order] = lo
     out[:, n] = out[:, 0]
     return out
-
-
-def run_split(checkpoint: Path) -> tuple[int, float]:
-    """(seed, val_fraction) of the run that wrote ``checkpoint``: its ``train_info.json``
-    (policy.train writes the config there, values as strings), else tools/train's defaults."""
-    defaults = TrainConfig(dataset_dir=Path("."), out_dir=Path("."))
-    info = Path(checkpoint).parent / "train_info.json"
-    if not info.exists():
-        return defaults.seed, defaults.val_fraction
-    cfg = json.loads(info.read_text()).get("train_config", {})
-    return int(cfg.get("seed", defaults.seed)), float(cfg.get("val_fraction", defaults.val_fraction))
 
 
 def main() -> int:

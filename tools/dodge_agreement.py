@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from policy.dataset import load_manifest, load_shards  # noqa: E402
 from policy.export import load_student  # noqa: E402
-from policy.train import TrainConfig, InMemorySamples, split_by_scene  # noqa: E402
+from policy.train import InMemorySamples, run_split, split_by_scene  # noqa: E402
 
 
 def side_changes(label_y: np.ndarray, threshold: float = 0.3) -> int:
@@ -63,9 +63,9 @@ def main() -> int:
         return label_statistics(load_manifest(a.data))
     torch.set_num_threads(1)
     net = load_student(a.checkpoint)
-    defaults = TrainConfig(dataset_dir=a.data, out_dir=Path("."))
     manifest = load_manifest(a.data, image_size_px=net.cfg.image_size_px)
-    _, val = split_by_scene(manifest.shards, defaults.val_fraction, defaults.seed)
+    seed, fraction = run_split(a.checkpoint)  # the run's own validation scenes (policy.train)
+    _, val = split_by_scene(manifest.shards, fraction, seed)
     data = InMemorySamples(load_shards(manifest, names=val), net.cfg.state_dim, net.cfg.history_frames,
                            net.cfg.history_step_s)
     idx = np.arange(0, len(data), 3)

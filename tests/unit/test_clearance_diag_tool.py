@@ -1,7 +1,6 @@
 """tools/clearance_diag.py's parts: R² per piece, the first blocked piece, the neighbour minimum."""
 from __future__ import annotations
 
-import json
 import sys
 
 import numpy as np
@@ -11,7 +10,7 @@ import torch
 from tests.conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "tools"))
-from clearance_diag import first_blocked_piece, neighbour_min, r2_per_piece, run_split  # noqa: E402
+from clearance_diag import first_blocked_piece, neighbour_min, r2_per_piece  # noqa: E402
 
 
 def test_that_r2_is_one_for_the_targets_zero_for_their_mean_and_negative_for_worse():
@@ -37,10 +36,3 @@ def test_that_the_neighbour_minimum_runs_over_headings_across_the_straight_candi
     # left far (5): min(4, 0.5); left near (4): min(4, 0.5, 1); straight: min(0.5, 1, 2);
     # right near (1): min(1, 2, 3); right far (2): min(2, 3); the left straight copy = straight
     assert got == [0.5, 1.0, 2.0, 0.5, 0.5, 0.5]
-
-
-def test_that_the_split_is_the_runs_own_and_the_defaults_without_its_info(tmp_path):
-    (tmp_path / "run").mkdir()
-    (tmp_path / "run" / "train_info.json").write_text(json.dumps({"train_config": {"seed": "7", "val_fraction": "0.25"}}))
-    assert run_split(tmp_path / "run" / "epoch_003.pt") == (7, 0.25)
-    assert run_split(tmp_path / "elsewhere.pt") == (0, 0.15)  # policy.train.TrainConfig's

@@ -1,13 +1,14 @@
-"""policy.train's late-sample weighting (the last seconds of flights that ended in a collision) and its
-learning-rate schedule."""
+"""policy.train's late-sample weighting (the last seconds of flights that ended in a collision), its
+learning-rate schedule, its metrics file and the split a run records."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 
-from policy.train import TrainConfig, late_sample_weights, lr_at_step
+from policy.train import TrainConfig, late_sample_weights, lr_at_step, run_split
 
 
 def _shard(t_end_s: float, n: int) -> dict[str, np.ndarray]:
@@ -70,3 +71,10 @@ def test_that_a_metrics_file_from_before_lr_end_keeps_its_rows_and_gains_the_new
     header_only.write_text("epoch,train_loss\n")
     _append_metrics(header_only, {"epoch": 1, "train_loss": 1.2, "lr_end": 3e-4})
     assert pd.read_csv(header_only).to_dict("list") == {"epoch": [1], "train_loss": [1.2], "lr_end": [3e-4]}
+
+
+def test_that_the_split_is_the_runs_own_and_the_defaults_without_its_info(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "train_info.json").write_text(json.dumps({"train_config": {"seed": "7", "val_fraction": "0.25"}}))
+    assert run_split(tmp_path / "run" / "epoch_003.pt") == (7, 0.25)
+    assert run_split(tmp_path / "elsewhere.pt") == (0, 0.15)  # policy.train.TrainConfig's
