@@ -140,6 +140,8 @@ class Companion:
             if last is not None and frame.t_us <= last:  # the simulator or perception started again
                 log.warning("frame time went back (%d -> %d us): frame history restarted", last, frame.t_us)
                 self.history.reset()
+            if frame.camera_px is not None:  # frames of another camera than the model's: hold, say why
+                self.runtime.check_camera(*frame.camera_px)
             depth, bem = self.history.stack(frame.t_us, frame.depth, frame.bem)
             vx, vy = self.runtime.velocity_command(depth, bem, feats, self.cfg.speed_m_s)
         except Exception as e:  # any runtime failure: hold, say why

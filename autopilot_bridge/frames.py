@@ -38,11 +38,12 @@ class Frame:
     depth: np.ndarray  # (3, S, S) float32 in [0, 1]
     bem: np.ndarray  # (3, S, S) float32 in {0, 1}
     arrival_s: float = float("nan")  # time.perf_counter() when the payload reached this process
+    camera_px: tuple[int, int] | None = None  # the native camera's (width, height), from the message
 
 
 def to_network(msg: PerceptionFrame, arrival_s: float = float("nan")) -> Frame:
     depth, bem = msg.network_inputs()
-    return Frame(msg.seq, msg.t_us, depth, bem, arrival_s)
+    return Frame(msg.seq, msg.t_us, depth, bem, arrival_s, (msg.width_px, msg.height_px))
 
 
 class LatestFrame:

@@ -63,6 +63,10 @@ def _preprocessing(size: int, state_dim: int, history_frames: int = 1, history_s
         "history_frames": history_frames,
         "history_step_s": history_step_s,
         "state": f"policy.features.state_features, the first {state_dim} floats",
+        # the native camera the frames come from (session 30): policy.runtime refuses frames of
+        # another size, and a column clearance head is built for this field of view
+        "camera": {"width_px": cam.width_px, "height_px": cam.height_px, "vfov_deg": cam.vfov_deg,
+                   "hfov_deg": cam.hfov_deg},
         "output": "unit xy velocity in local NED; multiply by v_set",
     }
 
@@ -84,10 +88,22 @@ def _model_metadata(model: StudentNet | StudentEnsemble) -> dict[str, str]:
     return {"fusionfly.model_config": json.dumps(model.cfg.to_dict())}
 
 
+def _check_camera(model: StudentNet | StudentEnsemble) -> None:
+    """A column clearance head reads the image column of each heading through its config's
+    field of view; the contract's camera must have that field of view."""
+    members = model.members if isinstance(model, StudentEnsemble) else [model]
+    for m in members:
+        if m.cfg.clearance_head == "columns" and abs(m.cfg.camera_hfov_deg - DEFAULT_CAMERA.hfov_deg) > 1e-6:
+            raise ValueError(f"this student's column clearance head was built for a {m.cfg.camera_hfov_deg:.3f} deg "
+                             f"camera, but the preprocessing contract's camera ({DEFAULT_CAMERA.width_px}x"
+                             f"{DEFAULT_CAMERA.height_px}) is {DEFAULT_CAMERA.hfov_deg:.3f} deg across")
+
+
 def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata: dict | None = None) -> Path:
     """Write ``model`` (a student, or a :class:`policy.ensemble.StudentEnsemble`, which has the
     same signature) to ``path`` atomically, with the metadata ``policy.runtime`` reads."""
     path = Path(path)
+    _check_camera(model)
     path.parent.mkdir(parents=True, exist_ok=True)
     model = model.eval()
     s = model.cfg.image_size_px

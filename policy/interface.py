@@ -27,7 +27,7 @@ class Observation:
     v_set_m_s: float  # desired speed
     goal_x_m: float
     hold_alt_m: float  # the course altitude the vehicle took off to
-    frame: Any = None  # perception frame (students); None for experts
+    frame: Any = None  # perception frame (students: perception.sensor_head.SensorOutput); None for experts
 
 
 @dataclass(frozen=True)

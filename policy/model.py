@@ -53,6 +53,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.models import mobilenet_v3_small
 
+from perception.camera import DEFAULT_CAMERA
 from policy.features import MIRROR_SIGNS, STATE_DIM
 
 __all__ = ["StudentConfig", "StudentNet", "ColumnClearanceHead", "candidate_column_weights", "VARIANTS", "HEADS", "STATE_INPUTS", "BackboneSpec", "BACKBONE_SPECS", "BACKBONES",
@@ -67,9 +68,10 @@ BACKBONE_CHANNELS = 576  # MobileNet-V3-Small's last feature map
 
 @dataclass(frozen=True)
 class BackboneSpec:
-    """A feature extractor (StudentConfig.backbone). ``family``: ``"mobilenet_v3_small"``
-    (torchvision's; ImageNet weights load; ``dilated``: its last stage at stride 16, dilation 2)
-    or ``"small_cnn"`` (one stride per conv layer in ``layer_strides``). ``channels``: its last
+    """A feature extractor (StudentConfig.backbone). ``family``: the builder, either
+    ``"mobilenet_v3_small"`` (torchvision's function of that name, also the name of the paper's
+    backbone in BACKBONE_SPECS; ImageNet weights load; ``dilated``: its last stage at stride 16,
+    dilation 2) or ``"small_cnn"`` (one stride per conv layer in ``layer_strides``). ``channels``: its last
     feature map's; ``stride_px``: one token per stride x stride pixels, derived."""
 
     family: str
@@ -152,6 +154,13 @@ class StudentConfig:
     # shared by the candidates, reads the fused tokens of the image column that the candidate's
     # heading looks through, the tokens' mean and the state
     clearance_head: str = "mlp"
+    # the native camera's horizontal field of view, degrees: clearance_head="columns" maps each
+    # heading to the image column it looks through with it (candidate_column_weights). The
+    # default is perception.camera.DEFAULT_CAMERA's, the camera of every dataset tools/collect
+    # writes and of policy.export's preprocessing contract; checkpoints from before this field
+    # (session 30) were trained on that camera. policy.export refuses a column head whose value
+    # is not the contract camera's.
+    camera_hfov_deg: float = DEFAULT_CAMERA.hfov_deg
     # a name of BACKBONE_SPECS: "mobilenet_v3_small" (the paper's); "small_cnn": five stride-2
     # 3x3 conv + BN + ReLU layers (16, 32, 64, 64, 64 channels), the same stride 32 and token grid,
     # 98 k parameters against the MobileNet's 927 k: not the paper's network, a fast stand-in for
@@ -179,6 +188,8 @@ class StudentConfig:
                 raise ValueError(f"head='clearance' decides from state features 7-9 (v_set, altitude error, course y): "
                                  f"state_dim must be {STATE_DIM}, got {self.state_dim}")
             self.candidates()  # checks the candidate fields
+        if not 0.0 < self.camera_hfov_deg < 180.0:
+            raise ValueError(f"camera_hfov_deg must be in (0, 180), got {self.camera_hfov_deg}")
         if self.clearance_head not in ("mlp", "columns"):
             raise ValueError(f"clearance_head must be 'mlp' or 'columns', got {self.clearance_head!r}")
         if self.clearance_head == "columns" and (self.head != "clearance" or self.pooling != "flatten"):
@@ -254,14 +265,12 @@ def candidate_column_weights(cfg: StudentConfig) -> Tensor:
     """(C, w) weights that linearly interpolate a token column at each candidate heading's image
     column. The candidates are level headings ψ about the course axis, and the vehicle holds its
     yaw along it, so ψ looks through u = S/2 · (1 + tan ψ / tan(hfov/2)) in continuous pixel
-    coordinates of the S-px network input (+ψ = +y = right in the image). The network input is
-    a resize of perception.camera.DEFAULT_CAMERA's frame (policy.export's preprocessing
-    contract), so its field of view is that camera's. Token j's receptive field is centred on
+    coordinates of the S-px network input (+ψ = +y = right in the image), hfov being
+    ``cfg.camera_hfov_deg`` (the network input is a resize of the native frame, so its field of
+    view is the camera's). Token j's receptive field is centred on
     pixel j·s of a stride-s map (every conv of both backbone families pads by (k - 1)/2 times
     its dilation), at u = j·s + 0.5; outside the first and last token centres the nearest is taken."""
-    from perception.camera import DEFAULT_CAMERA
-
-    tan_half_h = math.tan(math.radians(DEFAULT_CAMERA.hfov_deg) / 2)
+    tan_half_h = math.tan(math.radians(cfg.camera_hfov_deg) / 2)
     s, stride = cfg.image_size_px, BACKBONE_STRIDE_PX[cfg.backbone]
     w = s // stride
     u = s / 2 * (1 + torch.tan(cfg.candidates().headings_rad().double()) / tan_half_h)  # (C,) px

@@ -3,14 +3,16 @@
 The model file carries its contract in ONNX metadata (written by ``policy.export``):
 ``fusionfly.variant``, ``fusionfly.image_size_px``, ``fusionfly.state_dim``,
 ``fusionfly.preprocessing`` (JSON: depth clip range and normalisation, BEM encoding, channel
-repeat, and the frame history: ``history_frames``, ``history_step_s``, absent in models
-from before session 10, which have none), and the inputs ``depth`` (B,3,S,S) float32, ``bem`` (B,3,S,S) float32, ``state`` (B, state_dim)
+repeat, the frame history: ``history_frames``, ``history_step_s``, absent in models
+from before session 10, which have none, and the native ``camera``: width_px, height_px, vfov_deg,
+hfov_deg, absent in models from before session 30), and the inputs ``depth`` (B,3,S,S) float32, ``bem`` (B,3,S,S) float32, ``state`` (B, state_dim)
 float32, output ``velocity_xy`` (B,2), a unit vector scaled by v_set here.
 This module imports numpy and onnxruntime only: the companion computer loads it.
 """
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +23,9 @@ from policy.history import FrameHistory, check_history
 __all__ = ["OnnxPolicyRuntime", "ModelFileError", "InputError"]
 
 INPUTS = ("depth", "bem", "state")
+# check_camera: frames whose horizontal field of view is within this of the model's camera's pass
+# (320 x 240 against 321 x 240 differs by 0.2 deg; the integer sizes of one aspect ratio agree exactly)
+HFOV_TOLERANCE_DEG = 0.1
 
 
 class ModelFileError(ValueError):
@@ -57,6 +62,10 @@ class OnnxPolicyRuntime:
             check_history(self.history_frames, self.history_step_s)
         except (TypeError, ValueError) as e:
             raise ModelFileError(f"{path}: bad frame history in its metadata ({e})") from None
+        self.camera = self.preprocessing.get("camera")
+        if self.camera is not None and not (isinstance(self.camera, dict) and
+                                            {"width_px", "height_px", "vfov_deg", "hfov_deg"} <= set(self.camera)):
+            raise ModelFileError(f"{path}: bad camera in its preprocessing metadata: {self.camera!r}")
         if expected_variant is not None and expected_variant != self.variant:
             raise ModelFileError(f"{path}: model is variant {self.variant!r}, expected {expected_variant!r}")
         # The exporter drops an input the variant never reads (depth_only has no "bem"); the
@@ -71,6 +80,25 @@ class OnnxPolicyRuntime:
         through its ``stack`` and give the result to :meth:`predict`. A model without a history
         gets the frame back unchanged."""
         return FrameHistory(self.history_frames, self.history_step_s)
+
+    def check_camera(self, width_px: int, height_px: int) -> None:
+        """Frames rendered by a ``width_px`` x ``height_px`` native camera: an :class:`InputError`
+        unless its horizontal field of view is that of the camera the model was trained on. The
+        frames carry the native size, not the field of view, and perception's cameras share one
+        vertical field of view (perception.camera: only the size is an option), so the native
+        aspect ratio sets the horizontal one: 160 x 120 frames pass for a 320 x 240 model, 224 x 224
+        do not (the resize to the network's square input would keep no trace of it). Models from
+        before session 30 name no camera and pass."""
+        cam = self.camera
+        if cam is None:
+            return
+        want_deg = float(cam["hfov_deg"])
+        got_deg = math.degrees(2 * math.atan(width_px / height_px * math.tan(math.radians(float(cam["vfov_deg"])) / 2)))
+        if abs(got_deg - want_deg) > HFOV_TOLERANCE_DEG:
+            raise InputError(f"frames come from a {width_px}x{height_px} camera ({got_deg:.1f} deg across), but "
+                             f"{self.path.name} was trained on {cam['width_px']}x{cam['height_px']} frames "
+                             f"({want_deg:.1f} deg across); run perception at that aspect ratio "
+                             f"(--width {cam['width_px']} --height {cam['height_px']})")
 
     def _check(self, name: str, x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
         if not isinstance(x, np.ndarray):

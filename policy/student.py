@@ -41,6 +41,8 @@ class StudentPolicy:
         f = obs.frame
         if f is None:
             raise ValueError("the student needs perception frames (run the runner with a frame source)")
+        h_px, w_px = f.depth_m.shape  # the native frame: the model's camera, or an InputError naming both
+        self.runtime.check_camera(w_px, h_px)
         st = obs.state
         feats = self.runtime.model_state(state_features(st.vel_ned_m_s, st.q_frd_to_ned, obs.v_set_m_s, -st.pos_ned_m[2],
                                                         obs.hold_alt_m, st.pos_ned_m[1]))

@@ -143,17 +143,24 @@ def test_that_each_candidate_looks_through_the_image_column_of_its_heading():
     from policy.model import candidate_column_weights
     from sitl.frames import R_CAM_FROM_BODY
 
+    # the default camera (86 deg across), and a square one of 70 deg given through the config
+    for cam in (DEFAULT_CAMERA, DEFAULT_CAMERA.with_size(240, 240)):
+        cfg = StudentConfig(image_size_px=96, backbone="small_cnn_s16", head="clearance", clearance_head="columns",
+                            camera_hfov_deg=cam.hfov_deg)
+        w = candidate_column_weights(cfg)  # (16, 6): 6 token columns of 16 px
+        psi = cfg.candidates().headings_rad().double().numpy()
+        assert w.shape == (16, 6) and torch.allclose(w.sum(1), torch.ones(16)) and bool((w >= 0).all())
+        assert int((w > 0).sum(1).max()) <= 2  # at most two neighbouring columns each
+        centre = (w.double() * torch.arange(6)).sum(1).numpy()  # the interpolated token index
+        # the camera's own projection of a point 10 m along each heading (body frame: x forward, y right)
+        p_body = np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], 1) * 10.0
+        u_96 = cam.project((R_CAM_FROM_BODY @ p_body.T).T)[:, 0] * 96 / cam.width_px
+        # token j of the stride-16 map is centred on pixel 16 j (u = 16 j + 0.5): measured below
+        np.testing.assert_allclose(centre, np.clip((u_96 - 0.5) / 16, 0, 5), atol=1e-6)
+    assert DEFAULT_CAMERA.with_size(240, 240).hfov_deg == pytest.approx(70.0)  # 0.75 rad lies outside it: the edges
     cfg = StudentConfig(image_size_px=96, backbone="small_cnn_s16", head="clearance", clearance_head="columns")
-    w = candidate_column_weights(cfg)  # (16, 6): 6 token columns of 16 px
-    psi = cfg.candidates().headings_rad().double().numpy()
-    assert w.shape == (16, 6) and torch.allclose(w.sum(1), torch.ones(16)) and bool((w >= 0).all())
-    assert int((w > 0).sum(1).max()) <= 2  # at most two neighbouring columns each
-    centre = (w.double() * torch.arange(6)).sum(1).numpy()  # the interpolated token index
-    # the camera's own projection of a point 10 m along each heading (body frame: x forward, y right)
-    p_body = np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], 1) * 10.0
-    u_96 = DEFAULT_CAMERA.project((R_CAM_FROM_BODY @ p_body.T).T)[:, 0] * 96 / DEFAULT_CAMERA.width_px
-    # token j of the stride-16 map is centred on pixel 16 j (u = 16 j + 0.5): measured below
-    np.testing.assert_allclose(centre, np.clip((u_96 - 0.5) / 16, 0, 5), atol=1e-6)
+    assert cfg.camera_hfov_deg == DEFAULT_CAMERA.hfov_deg  # the default: the contract's camera
+    centre = (candidate_column_weights(cfg).double() * torch.arange(6)).sum(1).numpy()
     assert bool((np.diff(centre[:8]) >= 0).all()) and bool((np.diff(centre[8:]) <= 0).all())  # right is right
     assert centre[4] > centre[0] + 1 and centre[12] < centre[0] - 1  # 0.4 rad: a token or more off the middle
     assert centre[7] == 5.0 and centre[15] == 0.0  # 0.75 rad is just inside the image's edges: the outer columns
@@ -202,6 +209,21 @@ def test_that_a_column_head_reads_each_candidates_column_and_shares_one_mlp():
         StudentConfig(head="bins", clearance_head="columns")
     with pytest.raises(ValueError, match="clearance_head must be"):
         StudentConfig(head="clearance", clearance_head="rows")
+    with pytest.raises(ValueError, match=r"camera_hfov_deg must be in \(0, 180\)"):
+        StudentConfig(head="clearance", clearance_head="columns", camera_hfov_deg=180.0)
+
+
+def test_that_a_column_head_built_for_another_camera_is_not_exported_under_the_contracts(tmp_path):
+    from perception.camera import DEFAULT_CAMERA
+    from policy.export import export_onnx
+
+    cfg = StudentConfig(image_size_px=32, backbone="small_cnn", head="clearance", clearance_head="columns",
+                        camera_hfov_deg=70.0)
+    with pytest.raises(ValueError, match=rf"built for a 70.000 deg camera, .* is {DEFAULT_CAMERA.hfov_deg:.3f} deg across"):
+        export_onnx(StudentNet(cfg), tmp_path / "c.onnx")
+    assert not (tmp_path / "c.onnx").exists()
+    export_onnx(StudentNet(StudentConfig(image_size_px=32, backbone="small_cnn", head="clearance", camera_hfov_deg=70.0)),
+                tmp_path / "m.onnx")  # the mlp head reads no columns: any camera
 
 
 @pytest.mark.parametrize("clearance_head", ["mlp", "columns"])

@@ -166,6 +166,25 @@ def test_that_the_companion_neither_answers_nor_arms_before_perception_s_first_f
     assert [s[0] for s in link.sent] == [0]  # answered, stamped with the frame's capture time
 
 
+def test_that_the_companion_holds_on_frames_of_another_camera_and_says_why(model):
+    """Frames from a camera other than the model's get no policy command: the companion holds
+    and tells the ground station (STATUSTEXT) which sizes differ."""
+    from perception.camera import DEFAULT_CAMERA
+
+    texts: list[str] = []
+    link = _Link()
+    link.statustext = lambda severity, text: texts.append(text)  # type: ignore[method-assign]
+    comp = Companion(CompanionConfig(model=model, speed_m_s=5.0), link=link, frames=_Frames())
+    f = _frame(1, 0, np.random.default_rng(2))
+    ok = Frame(f.seq, f.t_us, f.depth, f.bem, f.arrival_s, (DEFAULT_CAMERA.width_px, DEFAULT_CAMERA.height_px))
+    assert np.hypot(*comp._policy_velocity(ok)) == pytest.approx(5.0, rel=1e-5)
+    half = Frame(f.seq, f.t_us, f.depth, f.bem, f.arrival_s, (DEFAULT_CAMERA.width_px // 2, DEFAULT_CAMERA.height_px // 2))
+    assert np.hypot(*comp._policy_velocity(half)) == pytest.approx(5.0, rel=1e-5)  # the same field of view
+    assert comp._policy_velocity(Frame(f.seq, f.t_us, f.depth, f.bem, f.arrival_s, (224, 224))) is None
+    assert comp._holding_reason.startswith("policy error: frames come from a 224x224 camera")
+    assert texts == [f"companion hold: {comp._holding_reason}"]
+
+
 _IMPORT_PROBE = """
 import math, sys
 from pathlib import Path
@@ -179,6 +198,7 @@ comp.link.tel.pos_ned_m, comp.link.tel.vel_ned_m_s = (1.0, 0.5, -3.0), (4.0, 0.2
 s = comp.runtime.image_size_px
 class Frame:
     t_us = 0
+    camera_px = None
     depth = np.full((3, s, s), 0.5, np.float32)
     bem = np.zeros((3, s, s), np.float32)
 vx, vy = comp._policy_velocity(Frame())

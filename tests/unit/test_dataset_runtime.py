@@ -101,6 +101,42 @@ def test_that_the_runtime_refuses_bad_inputs_and_files_clearly(onnx_file, tmp_pa
         OnnxPolicyRuntime(tmp_path / "junk.onnx")
 
 
+def test_that_the_runtime_refuses_frames_of_another_camera_than_the_models(onnx_file, tmp_path):
+    """The model names its native camera (policy.export's contract); frames of another size,
+    hence another field of view, are an InputError naming both; a model without one passes."""
+    import json
+
+    import onnx
+
+    from perception.camera import DEFAULT_CAMERA
+
+    rt = OnnxPolicyRuntime(onnx_file)
+    cam = DEFAULT_CAMERA
+    assert (rt.camera["width_px"], rt.camera["height_px"]) == (cam.width_px, cam.height_px)
+    assert rt.camera["hfov_deg"] == pytest.approx(cam.hfov_deg, abs=1e-9)
+    rt.check_camera(cam.width_px, cam.height_px)
+    rt.check_camera(cam.width_px // 2, cam.height_px // 2)  # another size, the same field of view
+    square = cam.with_size(224, 224).hfov_deg  # 70 deg: the vertical field of view
+    with pytest.raises(InputError, match=rf"224x224 camera \({square:.1f} deg across\), .* trained on "
+                                         rf"{cam.width_px}x{cam.height_px} frames \({cam.hfov_deg:.1f} deg across\); "
+                                         "run perception at that aspect ratio"):
+        rt.check_camera(224, 224)
+    m = onnx.load(str(onnx_file))  # the same model as written before session 30: no camera
+    for p in m.metadata_props:
+        if p.key == "fusionfly.preprocessing":
+            p.value = json.dumps({k: v for k, v in json.loads(p.value).items() if k != "camera"})
+    onnx.save(m, str(tmp_path / "old.onnx"))
+    old = OnnxPolicyRuntime(tmp_path / "old.onnx")
+    assert old.camera is None
+    old.check_camera(224, 224)
+    for p in m.metadata_props:
+        if p.key == "fusionfly.preprocessing":
+            p.value = json.dumps({**json.loads(p.value), "camera": {"hfov_deg": 86.0}})
+    onnx.save(m, str(tmp_path / "bad.onnx"))
+    with pytest.raises(ModelFileError, match="bad camera in its preprocessing metadata"):
+        OnnxPolicyRuntime(tmp_path / "bad.onnx")
+
+
 def test_that_the_runtime_imports_without_torch():
     code = "import sys, policy.runtime, policy.features; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)

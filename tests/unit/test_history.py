@@ -134,6 +134,7 @@ def test_that_the_runner_student_flies_on_stacked_frames(tmp_path):
     # model's history and starts a new history at each flight's reset
     from types import SimpleNamespace
 
+    from perception.camera import DEFAULT_CAMERA
     from policy.export import export_onnx
     from policy.interface import Observation
     from policy.model import StudentConfig, StudentNet
@@ -152,7 +153,8 @@ def test_that_the_runner_student_flies_on_stacked_frames(tmp_path):
         for k in range(20):
             t_us = _times_us([k])[0]
             frame = SimpleNamespace(t_us=t_us, net_depth=np.full((3, 32, 32), k / 64 + flight / 2, np.float32),
-                                    net_bem=np.zeros((3, 32, 32), np.float32))
+                                    net_bem=np.zeros((3, 32, 32), np.float32),
+                                    depth_m=np.zeros((DEFAULT_CAMERA.height_px, DEFAULT_CAMERA.width_px), np.float32))
             obs = Observation(t_us * 1e-6, t_us * 1e-6, st, 5.0, 60.0, 3.0, frame=frame)
             assert np.isfinite(pol.act(obs).vel_ned_m_s[:2]).all()
     want = lambda k, f: [a / 64 + f / 2 for a in (k, max(k - 15, 0), max(k - 30, 0))]  # noqa: E731
