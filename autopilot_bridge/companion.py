@@ -41,8 +41,10 @@ per frame. A 4 ms lead was worse (p50 8.30 and 8.67 against 6.43 and 6.10 with 8
 keep-warm run then often overlaps the frame), 12 ms about the same as 8.
 
 Safety (each with a STATUSTEXT and a log line):
-- frame older than ``max_frame_age_s`` on the autopilot's clock, a policy error or a
-  NaN output -> zero-velocity hold setpoint at the course altitude;
+- frame older than ``max_frame_age_s`` on the autopilot's clock, a policy error, a
+  NaN output, or frames from a camera whose field of view is not the model's
+  (OnnxPolicyRuntime.check_camera; before take-off that is a CompanionError: it never arms)
+  -> zero-velocity hold setpoint at the course altitude;
 - no autopilot telemetry for ``telemetry_timeout_s`` (wall clock) -> stop sending setpoints, so
   the autopilot's offboard-loss failsafe acts (COM_OF_LOSS_T).
 """
@@ -60,7 +62,7 @@ from autopilot_bridge.config import CompanionConfig
 from autopilot_bridge.frames import LatestFrame
 from autopilot_bridge.telemetry import M, AutopilotLink
 from policy.features import state_features
-from policy.runtime import OnnxPolicyRuntime
+from policy.runtime import InputError, OnnxPolicyRuntime
 
 __all__ = ["Companion", "Phase", "CompanionError"]
 
@@ -104,6 +106,8 @@ class Companion:
         self._pre_offboard_ms = -1
         self._last_advance = 0.0  # time.monotonic() of the last mission step
         self._holding_reason: str | None = None
+        self._camera_ok: tuple[int, int] | None = None  # the last native camera size check_camera accepted
+        self._camera_bad: tuple[int, int] | None = None  # the last one it refused (logged once)
         self._silent = False
         self.decisions = 0
         self.decision_cpu_s = 0.0
@@ -132,7 +136,28 @@ class Companion:
         return self.runtime.model_state(state_features(tel.vel_ned_m_s, tel.q_frd_to_ned, self.cfg.speed_m_s,
                                                        -tel.pos_ned_m[2], self.cfg.course_alt_m, tel.pos_ned_m[1]))
 
+    def _camera_mismatch(self, frame) -> str | None:
+        """None when the frame's native camera is the model's (or unknown); else the reason, logged
+        in full once per camera size. Checked again only when the size changes."""
+        cam = frame.camera_px
+        if cam is None or cam == self._camera_ok:
+            return None
+        try:
+            self.runtime.check_camera(*cam)
+        except InputError as e:
+            if cam != self._camera_bad:
+                self._camera_bad = cam
+                log.error("%s", e)
+            want = self.runtime.camera
+            return f"cam {cam[0]}x{cam[1]}, model {want['width_px']}x{want['height_px']}"  # fits a STATUSTEXT
+        self._camera_ok = cam
+        return None
+
     def _policy_velocity(self, frame) -> tuple[float, float] | None:
+        bad_camera = self._camera_mismatch(frame)
+        if bad_camera is not None:  # perception restarted with another camera: hold, say why
+            self._hold(bad_camera)
+            return None
         feats = self._model_state()
         t0, w0 = time.process_time(), time.perf_counter()
         try:
@@ -140,8 +165,6 @@ class Companion:
             if last is not None and frame.t_us <= last:  # the simulator or perception started again
                 log.warning("frame time went back (%d -> %d us): frame history restarted", last, frame.t_us)
                 self.history.reset()
-            if frame.camera_px is not None:  # frames of another camera than the model's: hold, say why
-                self.runtime.check_camera(*frame.camera_px)
             depth, bem = self.history.stack(frame.t_us, frame.depth, frame.bem)
             vx, vy = self.runtime.velocity_command(depth, bem, feats, self.cfg.speed_m_s)
         except Exception as e:  # any runtime failure: hold, say why
@@ -231,7 +254,14 @@ class Companion:
         cfg, tel, link = self.cfg, self.link.tel, self.link
         elapsed = now - self._phase_t
         if self.phase == Phase.WAIT_HEALTH:
-            perception = self.frames.latest() is not None
+            first = self.frames.latest()
+            perception = first is not None
+            bad_camera = self._camera_mismatch(first) if perception else None
+            if bad_camera is not None:  # never take off on another camera's frames
+                link.statustext(M.MAV_SEVERITY_CRITICAL, f"companion: {bad_camera}")
+                raise CompanionError(f"perception's frames are not the model's camera ({bad_camera}): "
+                                     f"run perception with --width {self.runtime.camera['width_px']} "
+                                     f"--height {self.runtime.camera['height_px']} or that aspect ratio")
             if tel.sysid is not None and tel.healthy and tel.home and tel.pos_ms >= 0 and perception:
                 self._enter(Phase.TAKEOFF if cfg.mission == "auto" else Phase.FLY)
                 if cfg.mission == "auto":

@@ -266,9 +266,7 @@ def _run_job(args: tuple[CollectConfig, Job]) -> tuple[Job, str, int, dict, str,
         from policy.runtime import OnnxPolicyRuntime
         from policy.student import StudentPolicy
 
-        driver = StudentPolicy(OnnxPolicyRuntime(cfg.dagger_model))
-        if driver.runtime.image_size_px != cfg.image_size_px:
-            raise ValueError(f"DAgger model is {driver.runtime.image_size_px} px, the dataset {cfg.image_size_px} px")
+        driver = StudentPolicy(OnnxPolicyRuntime(cfg.dagger_model))  # collect() checked its size and camera
     rec = _Recorder(cfg.make_expert(), scene, writer, noise, rng, cfg.k_obstacles, driver=driver,
                     guard_m=cfg.dagger_guard_m if job.guarded else None)
     result = fly(rec, scene, FlightConfig(speed_m_s=job.speed_m_s), frame_source=SensorFrames(scene, sensor))
@@ -283,6 +281,13 @@ def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = 
     if manifest.image_size_px != cfg.image_size_px:
         raise ValueError(f"{cfg.out_dir} holds {manifest.image_size_px} px data; asked for {cfg.image_size_px} px")
     expert = cfg.make_expert()  # a bad option is an error now, not in a worker
+    if cfg.dagger_model is not None:  # so is a DAgger model that cannot fly these frames
+        from policy.runtime import OnnxPolicyRuntime
+
+        rt = OnnxPolicyRuntime(cfg.dagger_model)
+        if rt.image_size_px != cfg.image_size_px:
+            raise ValueError(f"DAgger model is {rt.image_size_px} px, the dataset {cfg.image_size_px} px")
+        rt.check_camera(cfg.sensor.camera.width_px, cfg.sensor.camera.height_px)
     if cfg.dagger_guard_m is not None and not hasattr(getattr(expert, "inner", expert), "evaluate"):
         raise ValueError(f"dagger_guard_m needs an expert that can check a heading (sps, grid), not {cfg.expert!r}")
     mine = cfg.labeller()

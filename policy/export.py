@@ -25,6 +25,9 @@ from policy.runtime import OnnxPolicyRuntime
 __all__ = ["export_onnx", "load_student", "load_ensemble", "check_parity", "OPSET"]
 
 OPSET = 17
+# the native camera of every dataset tools/collect writes (policy.collect's SensorHeadConfig
+# default), written into each model's preprocessing contract; policy.runtime checks frames by it
+CONTRACT_CAMERA = DEFAULT_CAMERA
 
 
 def load_student(checkpoint: str | Path) -> StudentNet:
@@ -51,7 +54,7 @@ def load_ensemble(checkpoints: list[str | Path], mirror: bool = False) -> Studen
 
 
 def _preprocessing(size: int, state_dim: int, history_frames: int = 1, history_step_s: float = 0.0) -> dict:
-    cam = DEFAULT_CAMERA
+    cam = CONTRACT_CAMERA
     channels = ("single channel repeated to 3, channel-first float32" if history_frames == 1 else
                 f"channel c = the frame c x {history_step_s:g} s ago (policy.history), channel-first float32")
     return {
@@ -88,22 +91,23 @@ def _model_metadata(model: StudentNet | StudentEnsemble) -> dict[str, str]:
     return {"fusionfly.model_config": json.dumps(model.cfg.to_dict())}
 
 
-def _check_camera(model: StudentNet | StudentEnsemble) -> None:
+def _check_column_head_camera(model: StudentNet | StudentEnsemble) -> None:
     """A column clearance head reads the image column of each heading through its config's
-    field of view; the contract's camera must have that field of view."""
-    members = model.members if isinstance(model, StudentEnsemble) else [model]
-    for m in members:
-        if m.cfg.clearance_head == "columns" and abs(m.cfg.camera_hfov_deg - DEFAULT_CAMERA.hfov_deg) > 1e-6:
-            raise ValueError(f"this student's column clearance head was built for a {m.cfg.camera_hfov_deg:.3f} deg "
-                             f"camera, but the preprocessing contract's camera ({DEFAULT_CAMERA.width_px}x"
-                             f"{DEFAULT_CAMERA.height_px}) is {DEFAULT_CAMERA.hfov_deg:.3f} deg across")
+    field of view (StudentConfig.camera_hfov_deg); the contract's camera must have it."""
+    members = list(model.members) if isinstance(model, StudentEnsemble) else [model]
+    for i, m in enumerate(members):
+        if m.cfg.clearance_head == "columns" and abs(m.cfg.camera_hfov_deg - CONTRACT_CAMERA.hfov_deg) > 1e-6:
+            who = f"ensemble member {i}" if isinstance(model, StudentEnsemble) else "this student"
+            raise ValueError(f"{who}: its column clearance head was built for a {m.cfg.camera_hfov_deg:.3f} deg "
+                             f"camera, but the preprocessing contract's camera ({CONTRACT_CAMERA.width_px}x"
+                             f"{CONTRACT_CAMERA.height_px}) is {CONTRACT_CAMERA.hfov_deg:.3f} deg across")
 
 
 def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata: dict | None = None) -> Path:
     """Write ``model`` (a student, or a :class:`policy.ensemble.StudentEnsemble`, which has the
     same signature) to ``path`` atomically, with the metadata ``policy.runtime`` reads."""
     path = Path(path)
-    _check_camera(model)
+    _check_column_head_camera(model)
     path.parent.mkdir(parents=True, exist_ok=True)
     model = model.eval()
     s = model.cfg.image_size_px

@@ -5,7 +5,7 @@ The model file carries its contract in ONNX metadata (written by ``policy.export
 ``fusionfly.preprocessing`` (JSON: depth clip range and normalisation, BEM encoding, channel
 repeat, the frame history: ``history_frames``, ``history_step_s``, absent in models
 from before session 10, which have none, and the native ``camera``: width_px, height_px, vfov_deg,
-hfov_deg, absent in models from before session 30), and the inputs ``depth`` (B,3,S,S) float32, ``bem`` (B,3,S,S) float32, ``state`` (B, state_dim)
+hfov_deg; models from before session 30 name none and had ``LEGACY_CAMERA``), and the inputs ``depth`` (B,3,S,S) float32, ``bem`` (B,3,S,S) float32, ``state`` (B, state_dim)
 float32, output ``velocity_xy`` (B,2), a unit vector scaled by v_set here.
 This module imports numpy and onnxruntime only: the companion computer loads it.
 """
@@ -26,6 +26,32 @@ INPUTS = ("depth", "bem", "state")
 # check_camera: frames whose horizontal field of view is within this of the model's camera's pass
 # (320 x 240 against 321 x 240 differs by 0.2 deg; the integer sizes of one aspect ratio agree exactly)
 HFOV_TOLERANCE_DEG = 0.1
+# The camera of a model whose contract names none (exported before session 30): every dataset
+# until then came from perception.camera.DEFAULT_CAMERA, 320 x 240 px with a 70 deg vertical field
+# of view since that module was written. Written out here, not imported: this module runs without
+# the renderer's package on a companion computer.
+LEGACY_CAMERA = {"width_px": 320, "height_px": 240, "vfov_deg": 70.0}
+
+
+def hfov_deg(width_px: float, height_px: float, vfov_deg: float) -> float:
+    """Horizontal field of view of square pixels: 2 atan(W/H · tan(vfov/2)) (perception.camera)."""
+    return math.degrees(2 * math.atan(width_px / height_px * math.tan(math.radians(vfov_deg) / 2)))
+
+
+def _camera_of(pre: dict) -> dict:
+    """The contract's camera, checked: positive integer sizes, 0 < vfov < 180 deg, and a stated
+    hfov that the three give; LEGACY_CAMERA when it names none."""
+    cam = pre.get("camera", LEGACY_CAMERA)
+    try:
+        w, h, v = int(cam["width_px"]), int(cam["height_px"]), float(cam["vfov_deg"])
+    except (TypeError, KeyError, ValueError) as e:
+        raise ValueError(f"{cam!r} ({e!r})") from None
+    if w <= 0 or h <= 0 or not 0.0 < v < 180.0:
+        raise ValueError(f"{cam!r}: sizes must be positive and vfov_deg in (0, 180)")
+    hf = hfov_deg(w, h, v)
+    if "hfov_deg" in cam and not (isinstance(cam["hfov_deg"], (int, float)) and abs(cam["hfov_deg"] - hf) < 1e-6):
+        raise ValueError(f"{cam!r}: hfov_deg is not the {hf:.6f} deg that its size and vfov_deg give")
+    return {"width_px": w, "height_px": h, "vfov_deg": v, "hfov_deg": hf}
 
 
 class ModelFileError(ValueError):
@@ -62,10 +88,10 @@ class OnnxPolicyRuntime:
             check_history(self.history_frames, self.history_step_s)
         except (TypeError, ValueError) as e:
             raise ModelFileError(f"{path}: bad frame history in its metadata ({e})") from None
-        self.camera = self.preprocessing.get("camera")
-        if self.camera is not None and not (isinstance(self.camera, dict) and
-                                            {"width_px", "height_px", "vfov_deg", "hfov_deg"} <= set(self.camera)):
-            raise ModelFileError(f"{path}: bad camera in its preprocessing metadata: {self.camera!r}")
+        try:
+            self.camera = _camera_of(self.preprocessing)
+        except ValueError as e:
+            raise ModelFileError(f"{path}: bad camera in its preprocessing metadata: {e}") from None
         if expected_variant is not None and expected_variant != self.variant:
             raise ModelFileError(f"{path}: model is variant {self.variant!r}, expected {expected_variant!r}")
         # The exporter drops an input the variant never reads (depth_only has no "bem"); the
@@ -83,22 +109,21 @@ class OnnxPolicyRuntime:
 
     def check_camera(self, width_px: int, height_px: int) -> None:
         """Frames rendered by a ``width_px`` x ``height_px`` native camera: an :class:`InputError`
-        unless its horizontal field of view is that of the camera the model was trained on. The
-        frames carry the native size, not the field of view, and perception's cameras share one
-        vertical field of view (perception.camera: only the size is an option), so the native
-        aspect ratio sets the horizontal one: 160 x 120 frames pass for a 320 x 240 model, 224 x 224
-        do not (the resize to the network's square input would keep no trace of it). Models from
-        before session 30 name no camera and pass."""
+        unless its horizontal field of view is that of the camera the model was trained on
+        (``self.camera``). The frames carry the native size, not the field of view, and
+        perception's cameras share one vertical field of view (perception.camera: only the size is
+        an option), so the native aspect ratio sets the horizontal one: 160 x 120 frames pass for
+        a 320 x 240 model, 224 x 224 do not (the resize to the network's square input keeps no
+        trace of it)."""
         cam = self.camera
-        if cam is None:
-            return
-        want_deg = float(cam["hfov_deg"])
-        got_deg = math.degrees(2 * math.atan(width_px / height_px * math.tan(math.radians(float(cam["vfov_deg"])) / 2)))
-        if abs(got_deg - want_deg) > HFOV_TOLERANCE_DEG:
+        if not (width_px > 0 and height_px > 0):
+            raise InputError(f"bad native camera size {width_px}x{height_px}")
+        got_deg = hfov_deg(width_px, height_px, cam["vfov_deg"])
+        if abs(got_deg - cam["hfov_deg"]) > HFOV_TOLERANCE_DEG:
             raise InputError(f"frames come from a {width_px}x{height_px} camera ({got_deg:.1f} deg across), but "
                              f"{self.path.name} was trained on {cam['width_px']}x{cam['height_px']} frames "
-                             f"({want_deg:.1f} deg across); run perception at that aspect ratio "
-                             f"(--width {cam['width_px']} --height {cam['height_px']})")
+                             f"({cam['hfov_deg']:.1f} deg across); render them at that aspect ratio "
+                             f"(perception: --width {cam['width_px']} --height {cam['height_px']})")
 
     def _check(self, name: str, x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
         if not isinstance(x, np.ndarray):

@@ -1,4 +1,5 @@
-"""tools/clearance_diag.py's parts: R² per piece, the first blocked piece, the neighbour minimum."""
+"""tools/clearance_diag.py: its parts (R² per piece, the first blocked piece, the neighbour
+minimum), and the tool end to end on a training run of its own."""
 from __future__ import annotations
 
 import sys
@@ -38,6 +39,7 @@ def test_that_the_neighbour_minimum_runs_over_headings_across_the_straight_candi
     assert got == [0.5, 1.0, 2.0, 0.5, 0.5, 0.5]
 
 
+@pytest.mark.slow
 def test_that_the_tool_reports_the_runs_own_validation_blocked_shares_end_to_end(tmp_path):
     """tools/clearance_diag.py on a run of tools/train's loop: two depth-labelled flights, one
     validation scene by the run's own (non-default) split. Its "student" and "rule on recorded"
@@ -71,8 +73,9 @@ def test_that_the_tool_reports_the_runs_own_validation_blocked_shares_end_to_end
     assert lines[0].startswith(f"{n_val} validation samples of 1 flights (split seed 3, fraction 0.3); "
                                "16 candidates x 6 pieces"), lines[0]
     r2 = [float(x) for x in lines[1].split(":")[1].split()]
-    assert len(r2) == 6 and all(x <= 1.0 for x in r2)
+    assert len(r2) == 6 and all(np.isfinite(x) and x <= 1.0 for x in r2)  # an R² is at most 1
     blocked = {ln[:26].strip(): ln[26:].split() for ln in lines if ln[:26].strip() in ("student", "rule on recorded")}
+    assert float(blocked["rule on recorded"][0]) > 0 and float(blocked["student"][0]) > 0  # not 0 == 0: these seeds block some
     assert float(blocked["student"][0]) == pytest.approx(float(last["val_chosen_blocked"]), abs=6e-5)
     assert float(blocked["rule on recorded"][0]) == pytest.approx(float(last["val_label_blocked"]), abs=6e-5)
     # the first-blocked shares of a decision add up to its blocked share

@@ -2,6 +2,7 @@
 ONNX runtime): the policy runs once per frame, keep-alive resends repeat its command."""
 from __future__ import annotations
 
+import logging
 import sys
 import time
 
@@ -166,23 +167,40 @@ def test_that_the_companion_neither_answers_nor_arms_before_perception_s_first_f
     assert [s[0] for s in link.sent] == [0]  # answered, stamped with the frame's capture time
 
 
-def test_that_the_companion_holds_on_frames_of_another_camera_and_says_why(model):
-    """Frames from a camera other than the model's get no policy command: the companion holds
-    and tells the ground station (STATUSTEXT) which sizes differ."""
+def test_that_the_companion_holds_on_frames_of_another_camera_and_says_why(model, caplog):
+    """Frames from a camera other than the model's get no policy command: the companion holds,
+    logs the full reason once and tells the ground station the two sizes in one STATUSTEXT
+    (50 bytes, as AutopilotLink.statustext cuts it). Before take-off it refuses to fly at all."""
+    from autopilot_bridge.companion import CompanionError
     from perception.camera import DEFAULT_CAMERA
 
     texts: list[str] = []
     link = _Link()
-    link.statustext = lambda severity, text: texts.append(text)  # type: ignore[method-assign]
+    link.statustext = lambda severity, text: texts.append(text.encode()[:50].decode())  # type: ignore[method-assign]
     comp = Companion(CompanionConfig(model=model, speed_m_s=5.0), link=link, frames=_Frames())
     f = _frame(1, 0, np.random.default_rng(2))
-    ok = Frame(f.seq, f.t_us, f.depth, f.bem, f.arrival_s, (DEFAULT_CAMERA.width_px, DEFAULT_CAMERA.height_px))
+    native = (DEFAULT_CAMERA.width_px, DEFAULT_CAMERA.height_px)
+    ok = Frame(f.seq, f.t_us, f.depth, f.bem, f.arrival_s, native)
     assert np.hypot(*comp._policy_velocity(ok)) == pytest.approx(5.0, rel=1e-5)
-    half = Frame(f.seq, f.t_us, f.depth, f.bem, f.arrival_s, (DEFAULT_CAMERA.width_px // 2, DEFAULT_CAMERA.height_px // 2))
+    half = Frame(f.seq, f.t_us, f.depth, f.bem, f.arrival_s, (native[0] // 2, native[1] // 2))
     assert np.hypot(*comp._policy_velocity(half)) == pytest.approx(5.0, rel=1e-5)  # the same field of view
-    assert comp._policy_velocity(Frame(f.seq, f.t_us, f.depth, f.bem, f.arrival_s, (224, 224))) is None
-    assert comp._holding_reason.startswith("policy error: frames come from a 224x224 camera")
-    assert texts == [f"companion hold: {comp._holding_reason}"]
+    square = Frame(f.seq, f.t_us, f.depth, f.bem, f.arrival_s, (224, 224))
+    with caplog.at_level(logging.ERROR, logger="autopilot_bridge.companion"):
+        assert comp._policy_velocity(square) is None and comp._policy_velocity(square) is None
+    assert texts == [f"companion hold: cam 224x224, model {native[0]}x{native[1]}"]
+    assert [r.getMessage()[:29] for r in caplog.records] == ["frames come from a 224x224 ca"]  # once, in full
+    assert np.hypot(*comp._policy_velocity(ok)) == pytest.approx(5.0, rel=1e-5)  # the model's camera again
+
+    link2, frames = _Autopilot(), _OneFrame()  # healthy, home set: ready to take off but for the camera
+    link2.statustext = lambda severity, text: texts.append(text)  # type: ignore[method-assign]
+    comp2 = Companion(CompanionConfig(model=model, speed_m_s=5.0), link=link2, frames=frames)
+    frames.frame = square
+    w, h = native
+    with pytest.raises(CompanionError, match=rf"not the model's camera \(cam 224x224, model {w}x{h}\): run perception "
+                                             rf"with --width {w} --height {h}"):
+        comp2._advance(time.monotonic())
+    assert link2.commands == [] and comp2.phase == Phase.WAIT_HEALTH  # no take-off, no arming
+    assert texts[-1] == f"companion: cam 224x224, model {w}x{h}"
 
 
 _IMPORT_PROBE = """

@@ -12,7 +12,7 @@ from policy.dataset import DatasetError, ShardWriter, _sha256, load_manifest, lo
 from policy.export import export_onnx
 from policy.features import STATE_DIM, state_features
 from policy.model import StudentConfig, StudentNet
-from policy.runtime import InputError, ModelFileError, OnnxPolicyRuntime
+from policy.runtime import LEGACY_CAMERA, InputError, ModelFileError, OnnxPolicyRuntime
 from tests.conftest import ROOT
 
 
@@ -119,22 +119,47 @@ def test_that_the_runtime_refuses_frames_of_another_camera_than_the_models(onnx_
     square = cam.with_size(224, 224).hfov_deg  # 70 deg: the vertical field of view
     with pytest.raises(InputError, match=rf"224x224 camera \({square:.1f} deg across\), .* trained on "
                                          rf"{cam.width_px}x{cam.height_px} frames \({cam.hfov_deg:.1f} deg across\); "
-                                         "run perception at that aspect ratio"):
+                                         r"render them at that aspect ratio \(perception: --width 320 --height 240\)"):
         rt.check_camera(224, 224)
-    m = onnx.load(str(onnx_file))  # the same model as written before session 30: no camera
-    for p in m.metadata_props:
-        if p.key == "fusionfly.preprocessing":
-            p.value = json.dumps({k: v for k, v in json.loads(p.value).items() if k != "camera"})
-    onnx.save(m, str(tmp_path / "old.onnx"))
-    old = OnnxPolicyRuntime(tmp_path / "old.onnx")
-    assert old.camera is None
-    old.check_camera(224, 224)
-    for p in m.metadata_props:
-        if p.key == "fusionfly.preprocessing":
-            p.value = json.dumps({**json.loads(p.value), "camera": {"hfov_deg": 86.0}})
-    onnx.save(m, str(tmp_path / "bad.onnx"))
-    with pytest.raises(ModelFileError, match="bad camera in its preprocessing metadata"):
-        OnnxPolicyRuntime(tmp_path / "bad.onnx")
+    with pytest.raises(InputError, match="bad native camera size 320x0"):
+        rt.check_camera(320, 0)
+    m = onnx.load(str(onnx_file))
+
+    def with_camera(name: str, camera: dict | None):
+        for p in m.metadata_props:
+            if p.key == "fusionfly.preprocessing":
+                pre = {k: v for k, v in json.loads(p.value).items() if k != "camera"}
+                p.value = json.dumps(pre if camera is None else {**pre, "camera": camera})
+        onnx.save(m, str(tmp_path / name))
+        return tmp_path / name
+
+    # a model exported before session 30 names no camera: it had DEFAULT_CAMERA's, LEGACY_CAMERA
+    old = OnnxPolicyRuntime(with_camera("old.onnx", None))
+    assert old.camera == rt.camera and LEGACY_CAMERA == {"width_px": cam.width_px, "height_px": cam.height_px,
+                                                         "vfov_deg": cam.vfov_deg}
+    with pytest.raises(InputError, match="224x224 camera"):
+        old.check_camera(224, 224)
+    for bad, why in (({"hfov_deg": 86.0}, "width_px"), ({"width_px": 320, "height_px": 240, "vfov_deg": None}, "vfov_deg"),
+                     ({"width_px": 0, "height_px": 240, "vfov_deg": 70.0}, "sizes must be positive"),
+                     ({"width_px": 320, "height_px": 240, "vfov_deg": 70.0, "hfov_deg": 90.0}, "hfov_deg is not the 86.0")):
+        with pytest.raises(ModelFileError, match=f"bad camera in its preprocessing metadata: .*{why}"):
+            OnnxPolicyRuntime(with_camera("bad.onnx", bad))
+
+
+def test_that_a_dagger_collection_refuses_a_model_of_another_size_or_camera_before_flying(onnx_file, tmp_path):
+    from dataclasses import replace
+
+    from perception.camera import DEFAULT_CAMERA
+    from perception.sensor_head import SensorHeadConfig
+    from policy.collect import CollectConfig, collect
+
+    cfg = CollectConfig(out_dir=tmp_path / "d", image_size_px=64, workers=1, dagger_model=onnx_file)
+    with pytest.raises(ValueError, match="DAgger model is 32 px, the dataset 64 px"):
+        collect(cfg, progress=False)
+    square = SensorHeadConfig(camera=DEFAULT_CAMERA.with_size(224, 224))
+    with pytest.raises(InputError, match="frames come from a 224x224 camera"):
+        collect(replace(cfg, out_dir=tmp_path / "e", image_size_px=32, sensor=square), progress=False)
+    assert load_manifest(tmp_path / "e", 32, 8).shards == []  # nothing flown, nothing written
 
 
 def test_that_the_runtime_imports_without_torch():
