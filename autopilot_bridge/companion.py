@@ -106,7 +106,6 @@ class Companion:
         self._pre_offboard_ms = -1
         self._last_advance = 0.0  # time.monotonic() of the last mission step
         self._holding_reason: str | None = None
-        self._camera_ok: tuple[int, int] | None = None  # the last native camera size check_camera accepted
         self._camera_bad: tuple[int, int] | None = None  # the last one it refused (logged once)
         self._silent = False
         self.decisions = 0
@@ -138,9 +137,9 @@ class Companion:
 
     def _camera_mismatch(self, frame) -> str | None:
         """None when the frame's native camera is the model's (or unknown); else the reason, logged
-        in full once per camera size. Checked again only when the size changes."""
+        in full once per camera size (check_camera itself passes a size it accepted at once)."""
         cam = frame.camera_px
-        if cam is None or cam == self._camera_ok:
+        if cam is None:
             return None
         try:
             self.runtime.check_camera(*cam)
@@ -150,7 +149,6 @@ class Companion:
                 log.error("%s", e)
             want = self.runtime.camera
             return f"cam {cam[0]}x{cam[1]}, model {want['width_px']}x{want['height_px']}"  # fits a STATUSTEXT
-        self._camera_ok = cam
         return None
 
     def _policy_velocity(self, frame) -> tuple[float, float] | None:

@@ -90,6 +90,7 @@ class OnnxPolicyRuntime:
             raise ModelFileError(f"{path}: bad frame history in its metadata ({e})") from None
         try:
             self.camera = _camera_of(self.preprocessing)
+            self._camera_accepted: tuple[int, int] | None = None  # the last size check_camera let pass
         except ValueError as e:
             raise ModelFileError(f"{path}: bad camera in its preprocessing metadata: {e}") from None
         if expected_variant is not None and expected_variant != self.variant:
@@ -115,6 +116,8 @@ class OnnxPolicyRuntime:
         an option), so the native aspect ratio sets the horizontal one: 160 x 120 frames pass for
         a 320 x 240 model, 224 x 224 do not (the resize to the network's square input keeps no
         trace of it)."""
+        if (width_px, height_px) == self._camera_accepted:  # once per size: callers check every frame
+            return
         cam = self.camera
         if not (width_px > 0 and height_px > 0):
             raise InputError(f"bad native camera size {width_px}x{height_px}")
@@ -124,6 +127,7 @@ class OnnxPolicyRuntime:
                              f"{self.path.name} was trained on {cam['width_px']}x{cam['height_px']} frames "
                              f"({cam['hfov_deg']:.1f} deg across); render them at that aspect ratio "
                              f"(perception: --width {cam['width_px']} --height {cam['height_px']})")
+        self._camera_accepted = (width_px, height_px)
 
     def _check(self, name: str, x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
         if not isinstance(x, np.ndarray):
