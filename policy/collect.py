@@ -277,7 +277,9 @@ def _run_job(args: tuple[CollectConfig, Job]) -> tuple[Job, str, int, dict, str,
 
 
 def collect(cfg: CollectConfig, jobs: list[Job] | None = None, progress: bool = True) -> Manifest:
-    manifest = load_manifest(cfg.out_dir, cfg.image_size_px, cfg.k_obstacles, create=True)
+    # the sensor's camera is the dataset's (policy.dataset): a new dataset records it, an existing
+    # one from another camera is refused here, before anything flies
+    manifest = load_manifest(cfg.out_dir, cfg.image_size_px, cfg.k_obstacles, create=True, camera=cfg.sensor.camera)
     if manifest.image_size_px != cfg.image_size_px:
         raise ValueError(f"{cfg.out_dir} holds {manifest.image_size_px} px data; asked for {cfg.image_size_px} px")
     expert = cfg.make_expert()  # a bad option is an error now, not in a worker

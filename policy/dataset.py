@@ -3,7 +3,8 @@
 Layout (``schema_version`` 1)::
 
     DATASET/manifest.json          {"schema_version": 1, "image_size_px": S, "k_obstacles": K,
-                                    "state_dim": 10, "shards": [{"name", "n", "scene", "split",
+                                    "state_dim": 10, "camera": {"width_px", "height_px", "vfov_deg",
+                                    "hfov_deg"}, "shards": [{"name", "n", "scene", "split",
                                     "speed_m_s", "policy", "outcome", "files": {name: sha256}}]}
     DATASET/<name>/depth.npy       (N, S, S) float16   network depth, normalised to [0, 1]
     DATASET/<name>/bem.npy         (N, S, S) uint8     network BEM in {0, 1}
@@ -29,6 +30,14 @@ then the manifest is rewritten atomically: an interrupted collection leaves eith
 shard or none, and resumes from the manifest. On load every file is checked against its
 SHA-256; a corrupt or missing shard is reported and skipped, never used.
 
+``camera`` (session 31, ``policy.camera_contract``) is the native camera the frames were rendered
+by, before the resize to S x S, which keeps no trace of its field of view. One dataset holds one
+camera: appending with another is refused. Training carries it into the checkpoints, and export
+into the model's contract, where the runtime checks frames by it. A manifest from before session
+31 names none; its frames came from ``LEGACY_CAMERA`` (the only camera ``tools/collect`` used),
+which is what such a manifest reads as and writes on its next save. The field is optional to a
+reader, so ``schema_version`` stays 1 (the rule below).
+
 Why ``schema_version`` stayed 1 when the state grew from 9 to 10 columns (session 6; decided
 in session 8): the version describes the manifest, and one dataset holds shards of both widths
 (``tools/collect`` appends to it). Each ``state.npy`` states its own width, which
@@ -42,11 +51,12 @@ import json
 import logging
 import os
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from policy.camera_contract import LEGACY_CAMERA, camera_record
 from policy.features import COURSE_HALF_WIDTH_M, STATE_DIM
 
 __all__ = ["SCHEMA_VERSION", "ShardWriter", "Manifest", "load_manifest", "load_shards", "DatasetError", "FILES", "OPTIONAL_FILES"]
@@ -75,6 +85,7 @@ class Manifest:
     image_size_px: int
     k_obstacles: int
     shards: list[dict]
+    camera: dict = field(default_factory=lambda: camera_record(LEGACY_CAMERA))
 
     def names(self) -> set[str]:
         return {s["name"] for s in self.shards}
@@ -91,20 +102,30 @@ class Manifest:
 
     def save(self) -> None:
         doc = {"schema_version": SCHEMA_VERSION, "image_size_px": self.image_size_px, "k_obstacles": self.k_obstacles,
-               "state_dim": STATE_DIM, "shards": self.shards}
+               "state_dim": STATE_DIM, "camera": self.camera, "shards": self.shards}
         tmp = self.root / "manifest.json.tmp"
         tmp.write_text(json.dumps(doc, indent=1))
         os.replace(tmp, self.root / "manifest.json")
 
 
-def load_manifest(root: Path, image_size_px: int | None = None, k_obstacles: int | None = None, create: bool = False) -> Manifest:
+def load_manifest(root: Path, image_size_px: int | None = None, k_obstacles: int | None = None, create: bool = False,
+                  camera: object | None = None) -> Manifest:
+    """The dataset at ``root`` (a new, empty one with ``create``). ``image_size_px`` and
+    ``camera`` (a ``policy.camera_contract`` record or a ``perception.camera.CameraConfig``), when
+    given, must be the dataset's: a :class:`DatasetError` says which differs."""
     root = Path(root)
     path = root / "manifest.json"
+    asked = None
+    if camera is not None:
+        try:
+            asked = camera_record(camera)
+        except ValueError as e:
+            raise DatasetError(f"bad camera: {e}") from None
     if not path.exists():
         if not create:
             raise DatasetError(f"{root}: no manifest.json (not a dataset folder)")
         root.mkdir(parents=True, exist_ok=True)
-        m = Manifest(root, int(image_size_px), int(k_obstacles), [])
+        m = Manifest(root, int(image_size_px), int(k_obstacles), [], asked or camera_record(LEGACY_CAMERA))
         m.save()
         return m
     try:
@@ -113,10 +134,21 @@ def load_manifest(root: Path, image_size_px: int | None = None, k_obstacles: int
         raise DatasetError(f"{path}: not valid JSON ({e})") from None
     if doc.get("schema_version") != SCHEMA_VERSION:
         raise DatasetError(f"{path}: schema_version {doc.get('schema_version')!r}, expected {SCHEMA_VERSION}")
-    m = Manifest(root, int(doc["image_size_px"]), int(doc["k_obstacles"]), list(doc["shards"]))
+    try:
+        cam = camera_record(doc.get("camera", LEGACY_CAMERA))
+    except ValueError as e:
+        raise DatasetError(f"{path}: bad camera: {e}") from None
+    m = Manifest(root, int(doc["image_size_px"]), int(doc["k_obstacles"]), list(doc["shards"]), cam)
     if image_size_px is not None and m.image_size_px != image_size_px:
         raise DatasetError(f"{root}: dataset is at {m.image_size_px} px, asked for {image_size_px} px")
+    if asked is not None and asked != cam:
+        raise DatasetError(f"{root}: the dataset's frames come from a {_camera_text(cam)} camera, asked for "
+                           f"{_camera_text(asked)}; one dataset holds one camera (collect into a new folder)")
     return m
+
+
+def _camera_text(cam: dict) -> str:
+    return f"{cam['width_px']}x{cam['height_px']}, {cam['vfov_deg']:g} deg vertical"
 
 
 class ShardWriter:

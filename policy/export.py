@@ -18,16 +18,14 @@ import onnx
 import torch
 
 from perception.camera import DEFAULT_CAMERA
+from policy.camera_contract import LEGACY_CAMERA, camera_record
 from policy.ensemble import StudentEnsemble
 from policy.model import StudentConfig, StudentNet
 from policy.runtime import OnnxPolicyRuntime
 
-__all__ = ["export_onnx", "load_student", "load_ensemble", "check_parity", "OPSET"]
+__all__ = ["export_onnx", "load_student", "load_ensemble", "checkpoints_camera", "check_parity", "OPSET"]
 
 OPSET = 17
-# the native camera of every dataset tools/collect writes (policy.collect's SensorHeadConfig
-# default), written into each model's preprocessing contract; policy.runtime checks frames by it
-CONTRACT_CAMERA = DEFAULT_CAMERA
 
 
 def load_student(checkpoint: str | Path) -> StudentNet:
@@ -44,6 +42,23 @@ def load_student(checkpoint: str | Path) -> StudentNet:
     return model.eval()
 
 
+def checkpoints_camera(checkpoints: list[str | Path]) -> dict:
+    """The native camera the checkpoints were trained on (``policy.train`` keeps the dataset's
+    record in each; one from before session 31 has none and was trained on ``LEGACY_CAMERA``).
+    Students of an ensemble see the same frames, so a ``ValueError`` if they differ."""
+    cams = []
+    for c in checkpoints:
+        ck = torch.load(Path(c), map_location="cpu", weights_only=False)
+        try:
+            cams.append(camera_record(ck.get("camera", LEGACY_CAMERA)))
+        except ValueError as e:
+            raise ValueError(f"{c}: bad camera record: {e}") from None
+    if any(cam != cams[0] for cam in cams[1:]):
+        raise ValueError("the checkpoints were trained on different cameras: "
+                         + ", ".join(f"{c}: {cam['width_px']}x{cam['height_px']}" for c, cam in zip(checkpoints, cams)))
+    return cams[0]
+
+
 def load_ensemble(checkpoints: list[str | Path], mirror: bool = False) -> StudentNet | StudentEnsemble:
     """One checkpoint without ``mirror``: that student. Otherwise the test-time average of the
     checkpoints (and of their mirror images), ``policy.ensemble``."""
@@ -53,8 +68,8 @@ def load_ensemble(checkpoints: list[str | Path], mirror: bool = False) -> Studen
     return StudentEnsemble(models, mirror=mirror).eval()
 
 
-def _preprocessing(size: int, state_dim: int, history_frames: int = 1, history_step_s: float = 0.0) -> dict:
-    cam = CONTRACT_CAMERA
+def _preprocessing(size: int, state_dim: int, camera: dict, history_frames: int = 1, history_step_s: float = 0.0) -> dict:
+    cam = DEFAULT_CAMERA  # the depth clip range: perception.bem.network_input's defaults
     channels = ("single channel repeated to 3, channel-first float32" if history_frames == 1 else
                 f"channel c = the frame c x {history_step_s:g} s ago (policy.history), channel-first float32")
     return {
@@ -66,10 +81,10 @@ def _preprocessing(size: int, state_dim: int, history_frames: int = 1, history_s
         "history_frames": history_frames,
         "history_step_s": history_step_s,
         "state": f"policy.features.state_features, the first {state_dim} floats",
-        # the native camera the frames come from (session 30): policy.runtime refuses frames of
-        # another size, and a column clearance head is built for this field of view
-        "camera": {"width_px": cam.width_px, "height_px": cam.height_px, "vfov_deg": cam.vfov_deg,
-                   "hfov_deg": cam.hfov_deg},
+        # the native camera the frames come from (session 30; the training data's since session 31):
+        # policy.runtime refuses frames of another field of view, and a column clearance head is
+        # built for this one
+        "camera": camera,
         "output": "unit xy velocity in local NED; multiply by v_set",
     }
 
@@ -91,37 +106,42 @@ def _model_metadata(model: StudentNet | StudentEnsemble) -> dict[str, str]:
     return {"fusionfly.model_config": json.dumps(model.cfg.to_dict())}
 
 
-def _check_column_head_camera(model: StudentNet | StudentEnsemble) -> None:
+def _check_column_head_camera(model: StudentNet | StudentEnsemble, camera: dict) -> None:
     """A column clearance head reads the image column of each heading through its config's
     field of view (StudentConfig.camera_hfov_deg); the contract's camera must have it."""
     members = list(model.members) if isinstance(model, StudentEnsemble) else [model]
     for i, m in enumerate(members):
-        if m.cfg.clearance_head == "columns" and abs(m.cfg.camera_hfov_deg - CONTRACT_CAMERA.hfov_deg) > 1e-6:
+        if m.cfg.clearance_head == "columns" and abs(m.cfg.camera_hfov_deg - camera["hfov_deg"]) > 1e-6:
             who = f"ensemble member {i}" if isinstance(model, StudentEnsemble) else "this student"
             raise ValueError(f"{who}: its column clearance head was built for a {m.cfg.camera_hfov_deg:.3f} deg "
-                             f"camera, but the preprocessing contract's camera ({CONTRACT_CAMERA.width_px}x"
-                             f"{CONTRACT_CAMERA.height_px}) is {CONTRACT_CAMERA.hfov_deg:.3f} deg across")
+                             f"camera, but the preprocessing contract's camera ({camera['width_px']}x"
+                             f"{camera['height_px']}) is {camera['hfov_deg']:.3f} deg across")
 
 
-def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata: dict | None = None) -> Path:
+def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata: dict | None = None,
+                camera: object | None = None) -> Path:
     """Write ``model`` (a student, or a :class:`policy.ensemble.StudentEnsemble`, which has the
-    same signature) to ``path`` atomically, with the metadata ``policy.runtime`` reads."""
+    same signature) to ``path`` atomically, with the metadata ``policy.runtime`` reads.
+    ``camera``: the native camera of the training frames (a ``policy.camera_contract`` record,
+    e.g. :func:`checkpoints_camera`, or a ``perception.camera.CameraConfig``); ``None``:
+    ``LEGACY_CAMERA``, the camera of every dataset before manifests recorded one."""
     path = Path(path)
-    _check_column_head_camera(model)
+    camera = camera_record(LEGACY_CAMERA if camera is None else camera)
+    _check_column_head_camera(model, camera)
     path.parent.mkdir(parents=True, exist_ok=True)
     model = model.eval()
     s = model.cfg.image_size_px
     args = (torch.rand(1, 3, s, s), torch.rand(1, 3, s, s), torch.rand(1, model.cfg.state_dim))
     tmp = path.with_name(path.name + ".tmp")
     try:
-        _write(model, args, tmp, metadata)
+        _write(model, args, tmp, metadata, camera)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)  # a failed export leaves no partial file behind
     return path
 
 
-def _write(model: StudentNet | StudentEnsemble, args: tuple, tmp: Path, metadata: dict | None) -> None:
+def _write(model: StudentNet | StudentEnsemble, args: tuple, tmp: Path, metadata: dict | None, camera: dict) -> None:
     s = model.cfg.image_size_px
     # The TorchScript exporter (dynamo=False): the torch.export one needs onnxscript, and this
     # static graph gains nothing from it. Its deprecation notice is expected, so it is silenced.
@@ -134,7 +154,7 @@ def _write(model: StudentNet | StudentEnsemble, args: tuple, tmp: Path, metadata
         "fusionfly.image_size_px": str(s),
         "fusionfly.state_dim": str(model.cfg.state_dim),
         **_model_metadata(model),
-        "fusionfly.preprocessing": json.dumps(_preprocessing(s, model.cfg.state_dim, model.cfg.history_frames,
+        "fusionfly.preprocessing": json.dumps(_preprocessing(s, model.cfg.state_dim, camera, model.cfg.history_frames,
                                                               model.cfg.history_step_s)),
         **{f"fusionfly.{k}": (v if isinstance(v, str) else json.dumps(v)) for k, v in (metadata or {}).items()},
     }

@@ -156,10 +156,10 @@ class StudentConfig:
     clearance_head: str = "mlp"
     # the native camera's horizontal field of view, degrees: clearance_head="columns" maps each
     # heading to the image column it looks through with it (candidate_column_weights). The
-    # default is perception.camera.DEFAULT_CAMERA's, the camera of every dataset tools/collect
-    # writes and of policy.export's preprocessing contract; checkpoints from before this field
-    # (session 30) were trained on that camera. policy.export refuses a column head whose value
-    # is not the contract camera's.
+    # default is perception.camera.DEFAULT_CAMERA's; policy.train replaces it with the dataset's
+    # (its manifest's camera, session 31) and refuses a config that names another. Checkpoints
+    # from before this field (session 30) were trained on DEFAULT_CAMERA. policy.export refuses a
+    # column head whose value is not the contract camera's.
     camera_hfov_deg: float = DEFAULT_CAMERA.hfov_deg
     # a name of BACKBONE_SPECS: "mobilenet_v3_small" (the paper's); "small_cnn": five stride-2
     # 3x3 conv + BN + ReLU layers (16, 32, 64, 64, 64 channels), the same stride 32 and token grid,

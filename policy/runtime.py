@@ -5,55 +5,26 @@ The model file carries its contract in ONNX metadata (written by ``policy.export
 ``fusionfly.preprocessing`` (JSON: depth clip range and normalisation, BEM encoding, channel
 repeat, the frame history: ``history_frames``, ``history_step_s``, absent in models
 from before session 10, which have none, and the native ``camera``: width_px, height_px, vfov_deg,
-hfov_deg; models from before session 30 name none and had ``LEGACY_CAMERA``), and the inputs ``depth`` (B,3,S,S) float32, ``bem`` (B,3,S,S) float32, ``state`` (B, state_dim)
-float32, output ``velocity_xy`` (B,2), a unit vector scaled by v_set here.
-This module imports numpy and onnxruntime only: the companion computer loads it.
+hfov_deg, ``policy.camera_contract``; models from before session 30 name none and had its
+``LEGACY_CAMERA``), and the inputs ``depth`` (B,3,S,S) float32, ``bem`` (B,3,S,S) float32,
+``state`` (B, state_dim) float32, output ``velocity_xy`` (B,2), a unit vector scaled by v_set here.
+This module imports numpy, onnxruntime and two pure-Python project modules only: the companion
+computer loads it.
 """
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 
+from policy.camera_contract import HFOV_TOLERANCE_DEG, LEGACY_CAMERA, camera_record, hfov_deg
 from policy.history import FrameHistory, check_history
 
-__all__ = ["OnnxPolicyRuntime", "ModelFileError", "InputError"]
+__all__ = ["OnnxPolicyRuntime", "ModelFileError", "InputError", "LEGACY_CAMERA", "hfov_deg"]
 
 INPUTS = ("depth", "bem", "state")
-# check_camera: frames whose horizontal field of view is within this of the model's camera's pass
-# (320 x 240 against 321 x 240 differs by 0.2 deg; the integer sizes of one aspect ratio agree exactly)
-HFOV_TOLERANCE_DEG = 0.1
-# The camera of a model whose contract names none (exported before session 30): every dataset
-# until then came from perception.camera.DEFAULT_CAMERA, 320 x 240 px with a 70 deg vertical field
-# of view since that module was written. Written out here, not imported: this module runs without
-# the renderer's package on a companion computer.
-LEGACY_CAMERA = {"width_px": 320, "height_px": 240, "vfov_deg": 70.0}
-
-
-def hfov_deg(width_px: float, height_px: float, vfov_deg: float) -> float:
-    """Horizontal field of view of square pixels: 2 atan(W/H · tan(vfov/2)) (perception.camera)."""
-    return math.degrees(2 * math.atan(width_px / height_px * math.tan(math.radians(vfov_deg) / 2)))
-
-
-def _camera_of(pre: dict) -> dict:
-    """The contract's camera, checked: positive integer sizes, 0 < vfov < 180 deg, and a stated
-    hfov that the three give; LEGACY_CAMERA when it names none."""
-    cam = pre.get("camera", LEGACY_CAMERA)
-    try:
-        w, h, v = int(cam["width_px"]), int(cam["height_px"]), float(cam["vfov_deg"])
-    except (TypeError, KeyError, ValueError) as e:
-        raise ValueError(f"{cam!r} ({e!r})") from None
-    if w <= 0 or h <= 0 or not 0.0 < v < 180.0:
-        raise ValueError(f"{cam!r}: sizes must be positive and vfov_deg in (0, 180)")
-    hf = hfov_deg(w, h, v)
-    if "hfov_deg" in cam and not (isinstance(cam["hfov_deg"], (int, float)) and abs(cam["hfov_deg"] - hf) < 1e-6):
-        raise ValueError(f"{cam!r}: hfov_deg is not the {hf:.6f} deg that its size and vfov_deg give")
-    return {"width_px": w, "height_px": h, "vfov_deg": v, "hfov_deg": hf}
-
-
 class ModelFileError(ValueError):
     """Missing, unreadable, or not a fusionfly student (or the wrong variant)."""
 
@@ -89,7 +60,7 @@ class OnnxPolicyRuntime:
         except (TypeError, ValueError) as e:
             raise ModelFileError(f"{path}: bad frame history in its metadata ({e})") from None
         try:
-            self.camera = _camera_of(self.preprocessing)
+            self.camera = camera_record(self.preprocessing.get("camera", LEGACY_CAMERA))
             self._camera_accepted: tuple[int, int] | None = None  # the last size check_camera let pass
         except ValueError as e:
             raise ModelFileError(f"{path}: bad camera in its preprocessing metadata: {e}") from None

@@ -25,7 +25,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -422,6 +422,24 @@ def _plot(metrics_csv: Path, png: Path) -> None:
     plt.close(fig)
 
 
+def _with_dataset_camera(cfg: TrainConfig, cam: dict, progress: bool) -> tuple[TrainConfig, dict]:
+    """The run's config with the dataset's camera (``policy.dataset``'s manifest record), and that
+    record, which every checkpoint keeps for ``policy.export``'s contract. The camera is a property
+    of the data, not a choice: a model config at the default ``camera_hfov_deg`` (the field is not
+    a tools/train option) takes the dataset's field of view, which a column clearance head maps
+    headings to image columns with; one that names another field of view than the dataset's is
+    refused, since its columns would look elsewhere than the frames show."""
+    got, default = cfg.model.camera_hfov_deg, StudentConfig.camera_hfov_deg
+    if abs(got - cam["hfov_deg"]) <= 1e-6:
+        return cfg, cam
+    if abs(got - default) > 1e-6:
+        raise ValueError(f"{cfg.dataset_dir}: its frames come from a {cam['width_px']}x{cam['height_px']} camera "
+                         f"{cam['hfov_deg']:.3f} deg across, but the model config names camera_hfov_deg {got:.3f}")
+    if progress:
+        print(f"camera: the dataset's {cam['width_px']}x{cam['height_px']}, {cam['hfov_deg']:.3f} deg across", flush=True)
+    return replace(cfg, model=replace(cfg.model, camera_hfov_deg=cam["hfov_deg"])), cam
+
+
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict:
     """Train; returns the final metrics row. Deterministic for a given seed on CPU."""
     torch.manual_seed(cfg.seed)
@@ -429,6 +447,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         torch.set_num_threads(cfg.num_threads)
     device = _device(cfg.device)
     manifest = load_manifest(cfg.dataset_dir, image_size_px=cfg.model.image_size_px)
+    cfg, cam = _with_dataset_camera(cfg, manifest.camera, progress)
     train_names, val_names = split_by_scene(manifest.shards, cfg.val_fraction, cfg.seed)
     shards = load_shards(manifest)
     hist = (cfg.model.history_frames, cfg.model.history_step_s)
@@ -468,7 +487,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         torch.set_rng_state(ck["torch_rng"])
     elif metrics_path.exists():
         metrics_path.unlink()
-    meta = {"train_config": {k: str(v) for k, v in asdict(cfg).items()}, "model": cfg.model.to_dict(),
+    meta = {"train_config": {k: str(v) for k, v in asdict(cfg).items()}, "model": cfg.model.to_dict(), "camera": cam,
             "n_train": len(tr), "n_val": len(va), "train_shards": len(train_names), "val_shards": len(val_names)}
     (out / TRAIN_INFO).write_text(json.dumps(meta, indent=1))
     row: dict = {}
@@ -504,13 +523,14 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         score = val_loss if not math.isnan(val_loss) else row["train_loss"]
         if score < best:
             best = score
-            _save_atomic({"model": model.state_dict(), "model_config": cfg.model.to_dict(), "epoch": epoch + 1}, out / "best.pt")
+            _save_atomic({"model": model.state_dict(), "model_config": cfg.model.to_dict(), "camera": cam, "epoch": epoch + 1},
+                         out / "best.pt")
         if cfg.keep_epochs:
-            _save_atomic({"model": model.state_dict(), "model_config": cfg.model.to_dict(), "epoch": epoch + 1},
+            _save_atomic({"model": model.state_dict(), "model_config": cfg.model.to_dict(), "camera": cam, "epoch": epoch + 1},
                          out / f"epoch_{epoch + 1:03d}.pt")
         _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1, "best_val": best,
                       "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                      "model_config": cfg.model.to_dict()}, ckpt_path)
+                      "model_config": cfg.model.to_dict(), "camera": cam}, ckpt_path)
         _plot(metrics_path, out / "loss_curve.png")
         if progress:
             print(f"epoch {epoch + 1}: train {row['train_loss']:.4f}  val {val_loss:.4f}  ({row['epoch_s']} s)", flush=True)

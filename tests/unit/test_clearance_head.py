@@ -276,6 +276,52 @@ def test_that_a_clearance_student_trains_exports_with_parity_and_a_dataset_witho
     assert not (tmp_path / "run2" / "checkpoint.pt").exists()
 
 
+def test_that_the_datasets_camera_goes_through_training_into_the_models_contract(flight, tmp_path):
+    """A dataset from a 240 x 240 camera (70 deg across; its manifest says so, policy.dataset):
+    the column head trains for that field of view, every checkpoint keeps the record, and the
+    export writes it into the contract, by which the runtime then checks frames. (The arrays are
+    the recorded 320 x 240 flight's: what is tested is the record's path, not the frames.)"""
+    import json
+
+    from perception.camera import DEFAULT_CAMERA
+    from policy.export import checkpoints_camera, export_onnx, load_student
+    from policy.runtime import InputError, OnnxPolicyRuntime
+    from policy.train import TrainConfig, train
+
+    _, recorded, a = flight
+    info = {k: v for k, v in recorded.shards[0].items() if k not in ("name", "n", "files")}  # its labeller's
+    cam = DEFAULT_CAMERA.with_size(240, 240)
+    m = load_manifest(tmp_path / "sq", S, 8, create=True, camera=cam)
+    w = ShardWriter(S, 8)
+    for i in range(40):
+        w.add(*(np.asarray(a[k][i]) for k in ("depth", "bem", "state", "label", "obstacles", "meta", "cand")))
+    m.commit("static-1_v5_r0", tmp_path / "sq" / ".tmp", len(w), w.write(tmp_path / "sq" / ".tmp"), info)
+    model_cfg = StudentConfig(image_size_px=S, backbone="small_cnn", head="clearance", state_inputs="vel_speed_alt_y",
+                              clearance_head="columns")
+    cfg = TrainConfig(dataset_dir=tmp_path / "sq", out_dir=tmp_path / "run", epochs=1, batch_size=8, max_steps_per_epoch=2,
+                      val_fraction=0.0, num_threads=2, model=model_cfg, keep_epochs=True)
+    train(cfg, progress=False)
+    ckpts = [tmp_path / "run" / n for n in ("checkpoint.pt", "best.pt", "epoch_001.pt")]
+    for c in ckpts:
+        ck = torch.load(c, map_location="cpu", weights_only=False)
+        assert ck["camera"] == m.camera and ck["model_config"]["camera_hfov_deg"] == pytest.approx(70.0, abs=1e-9), c
+    assert json.loads((tmp_path / "run" / "train_info.json").read_text())["camera"] == m.camera
+    net = load_student(ckpts[0])
+    assert checkpoints_camera(ckpts) == m.camera
+    with pytest.raises(ValueError, match=r"built for a 70.000 deg camera, .*\(320x240\) is 86.067 deg across"):
+        export_onnx(net, tmp_path / "legacy.onnx")  # no camera given: LEGACY_CAMERA's contract
+    rt = OnnxPolicyRuntime(export_onnx(net, tmp_path / "sq.onnx", camera=checkpoints_camera(ckpts[:1])))
+    assert rt.camera == m.camera
+    rt.check_camera(480, 480)  # the same angles at twice the resolution
+    with pytest.raises(InputError, match=r"frames come from a 320x240 camera \(86.1 deg across\)"):
+        rt.check_camera(320, 240)
+    # a config that names another field of view than the dataset's is refused, before any checkpoint
+    with pytest.raises(ValueError, match=r"240x240 camera 70.000 deg across, but the model config names camera_hfov_deg 60.000"):
+        train(TrainConfig(dataset_dir=tmp_path / "sq", out_dir=tmp_path / "run60", epochs=1, batch_size=8,
+                          model=StudentConfig(**{**model_cfg.to_dict(), "camera_hfov_deg": 60.0})), progress=False)
+    assert not (tmp_path / "run60").exists()
+
+
 @pytest.mark.parametrize("q", [0.2, 0.5, 0.8])
 def test_that_the_pinball_loss_is_least_at_the_targets_quantile(q):
     from policy.train import clearance_loss

@@ -243,7 +243,8 @@ def test_that_the_companion_runs_a_decision_with_numpy_onnxruntime_pymavlink_and
     assert {"numpy", "onnxruntime", "pymavlink", "zenoh"} <= set(third_party.split())
     assert set(ours.split()) <= {"autopilot_bridge", "autopilot_bridge.__main__", "autopilot_bridge.companion",
                                  "autopilot_bridge.config", "autopilot_bridge.frames", "autopilot_bridge.telemetry",
-                                 "perception", "perception.msgs", "policy", "policy.features", "policy.history", "policy.runtime",
+                                 "perception", "perception.msgs", "policy", "policy.camera_contract", "policy.features", "policy.history",
+                                 "policy.runtime",
                                  "sitl", "sitl.bus", "sitl.msgs"}, ours
 
 

@@ -162,6 +162,46 @@ def test_that_a_dagger_collection_refuses_a_model_of_another_size_or_camera_befo
     assert load_manifest(tmp_path / "e", 32, 8).shards == []  # nothing flown, nothing written
 
 
+def test_that_a_dataset_records_its_camera_and_refuses_frames_of_another(tmp_path):
+    """The manifest keeps the native camera (policy.camera_contract); one dataset holds one: a
+    collection with another camera is refused before it flies, and nothing saved changes."""
+    import json
+    from dataclasses import replace
+
+    from perception.camera import DEFAULT_CAMERA
+    from perception.sensor_head import SensorHeadConfig
+    from policy.collect import CollectConfig, collect
+
+    square = DEFAULT_CAMERA.with_size(224, 224)
+    m = load_manifest(tmp_path / "sq", 32, 8, create=True, camera=square)
+    doc = json.loads((tmp_path / "sq" / "manifest.json").read_text())
+    # 224 x 224 with a 70 deg vertical field of view is 70 deg across
+    assert doc["camera"] == m.camera == {"width_px": 224, "height_px": 224, "vfov_deg": 70.0, "hfov_deg": pytest.approx(70.0)}
+    assert load_manifest(tmp_path / "sq").camera == m.camera  # read back as written
+    with pytest.raises(DatasetError, match=r"224x224, 70 deg vertical camera, asked for 320x240, 70 deg vertical"):
+        load_manifest(tmp_path / "sq", camera=DEFAULT_CAMERA)
+    before = (tmp_path / "sq" / "manifest.json").read_bytes()
+    with pytest.raises(DatasetError, match="224x224, 70 deg vertical camera, asked for 320x240"):
+        collect(CollectConfig(out_dir=tmp_path / "sq", image_size_px=32, workers=1), progress=False)
+    assert (tmp_path / "sq" / "manifest.json").read_bytes() == before and sorted(p.name for p in (tmp_path / "sq").iterdir()) == ["manifest.json"]
+    cfg = CollectConfig(out_dir=tmp_path / "sq", image_size_px=32, workers=1, sensor=SensorHeadConfig(camera=square))
+    assert collect(replace(cfg), jobs=[], progress=False).camera == m.camera  # the same camera appends
+
+    # a manifest from before session 31 names none: its frames came from LEGACY_CAMERA (the default)
+    old = load_manifest(tmp_path / "old", 32, 8, create=True)
+    doc = json.loads((tmp_path / "old" / "manifest.json").read_text())
+    del doc["camera"]
+    (tmp_path / "old" / "manifest.json").write_text(json.dumps(doc))
+    assert load_manifest(tmp_path / "old", camera=DEFAULT_CAMERA).camera == old.camera == {
+        **LEGACY_CAMERA, "hfov_deg": pytest.approx(DEFAULT_CAMERA.hfov_deg, abs=1e-9)}
+    for bad, why in (({"width_px": 320, "height_px": 0, "vfov_deg": 70.0}, "sizes must be positive"),
+                     ({"width_px": 320.5, "height_px": 240, "vfov_deg": 70.0}, "sizes must be integers"),
+                     ({"width_px": 320, "height_px": 240, "vfov_deg": 70.0, "hfov_deg": 70.0}, "hfov_deg is not the 86.0")):
+        (tmp_path / "old" / "manifest.json").write_text(json.dumps({**doc, "camera": bad}))
+        with pytest.raises(DatasetError, match=rf"manifest.json: bad camera: .*{why}"):
+            load_manifest(tmp_path / "old")
+
+
 def test_that_the_runtime_imports_without_torch():
     code = "import sys, policy.runtime, policy.features; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
