@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["LEGACY_CAMERA", "HFOV_TOLERANCE_DEG", "hfov_deg", "camera_record", "same_field_of_view"]
+__all__ = ["LEGACY_CAMERA", "HFOV_TOLERANCE_DEG", "hfov_deg", "camera_record", "camera_text"]
 
 # frames whose horizontal field of view is within this of a model's camera's pass its check
 # (320 x 240 against 321 x 240 differs by 0.2 deg; the integer sizes of one aspect ratio agree exactly)
@@ -43,10 +43,10 @@ def camera_record(cam: object) -> dict:
         raise ValueError(f"{cam!r}: no {', '.join(missing)}")
     w, h, v = (cam[k] if isinstance(cam, dict) else getattr(cam, k) for k in keys)
     try:
-        if any(isinstance(x, bool) for x in (w, h, v)) or int(w) != w or int(h) != h:
-            raise ValueError("sizes must be integers")
+        if any(isinstance(x, (bool, str)) for x in (w, h, v)) or int(w) != w or int(h) != h:
+            raise ValueError("sizes must be integers and vfov_deg a number")
         w, h, v = int(w), int(h), float(v)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OverflowError) as e:
         raise ValueError(f"{cam!r} ({e!r})") from None
     if w <= 0 or h <= 0 or not 0.0 < v < 180.0:
         raise ValueError(f"{cam!r}: sizes must be positive and vfov_deg in (0, 180)")
@@ -58,7 +58,6 @@ def camera_record(cam: object) -> dict:
     return {"width_px": w, "height_px": h, "vfov_deg": v, "hfov_deg": hf}
 
 
-def same_field_of_view(a: dict, b: dict) -> bool:
-    """Whether two records see the same angles (vfov equal, hfov within the tolerance): frames of
-    one resize to the network input as frames of the other do, up to resolution."""
-    return abs(a["vfov_deg"] - b["vfov_deg"]) < 1e-9 and abs(a["hfov_deg"] - b["hfov_deg"]) <= HFOV_TOLERANCE_DEG
+def camera_text(cam: dict) -> str:
+    """``320x240, 70 deg vertical``: how messages name a record."""
+    return f"{cam['width_px']}x{cam['height_px']}, {cam['vfov_deg']:g} deg vertical"

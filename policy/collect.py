@@ -119,6 +119,8 @@ class CollectConfig:
         from policy.experts import make_policy
 
         kw = dict(self.expert_options)
+        if "view" in kw:  # a view-limited labeller sees the sensor's frames, not the default camera's
+            kw["camera"] = self.sensor.camera
         if self.expert == "sps":
             return make_policy("sps", preset="student_xy", **kw) if self.expert_directions == "xy" else make_policy("sps", **kw)
         return make_policy(self.expert, **kw)

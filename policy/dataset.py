@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from policy.camera_contract import LEGACY_CAMERA, camera_record
+from policy.camera_contract import LEGACY_CAMERA, camera_record, camera_text
 from policy.features import COURSE_HALF_WIDTH_M, STATE_DIM
 
 __all__ = ["SCHEMA_VERSION", "ShardWriter", "Manifest", "load_manifest", "load_shards", "DatasetError", "FILES", "OPTIONAL_FILES"]
@@ -142,13 +142,9 @@ def load_manifest(root: Path, image_size_px: int | None = None, k_obstacles: int
     if image_size_px is not None and m.image_size_px != image_size_px:
         raise DatasetError(f"{root}: dataset is at {m.image_size_px} px, asked for {image_size_px} px")
     if asked is not None and asked != cam:
-        raise DatasetError(f"{root}: the dataset's frames come from a {_camera_text(cam)} camera, asked for "
-                           f"{_camera_text(asked)}; one dataset holds one camera (collect into a new folder)")
+        raise DatasetError(f"{root}: the dataset's frames come from a {camera_text(cam)} camera, asked for "
+                           f"{camera_text(asked)}; one dataset holds one camera (collect into a new folder)")
     return m
-
-
-def _camera_text(cam: dict) -> str:
-    return f"{cam['width_px']}x{cam['height_px']}, {cam['vfov_deg']:g} deg vertical"
 
 
 class ShardWriter:

@@ -18,7 +18,7 @@ import onnx
 import torch
 
 from perception.camera import DEFAULT_CAMERA
-from policy.camera_contract import LEGACY_CAMERA, camera_record
+from policy.camera_contract import LEGACY_CAMERA, camera_record, camera_text
 from policy.ensemble import StudentEnsemble
 from policy.model import StudentConfig, StudentNet
 from policy.runtime import OnnxPolicyRuntime
@@ -55,7 +55,7 @@ def checkpoints_camera(checkpoints: list[str | Path]) -> dict:
             raise ValueError(f"{c}: bad camera record: {e}") from None
     if any(cam != cams[0] for cam in cams[1:]):
         raise ValueError("the checkpoints were trained on different cameras: "
-                         + ", ".join(f"{c}: {cam['width_px']}x{cam['height_px']}" for c, cam in zip(checkpoints, cams)))
+                         + "; ".join(f"{c}: {camera_text(cam)}" for c, cam in zip(checkpoints, cams)))
     return cams[0]
 
 
@@ -115,7 +115,8 @@ def _check_column_head_camera(model: StudentNet | StudentEnsemble, camera: dict)
             who = f"ensemble member {i}" if isinstance(model, StudentEnsemble) else "this student"
             raise ValueError(f"{who}: its column clearance head was built for a {m.cfg.camera_hfov_deg:.3f} deg "
                              f"camera, but the preprocessing contract's camera ({camera['width_px']}x"
-                             f"{camera['height_px']}) is {camera['hfov_deg']:.3f} deg across")
+                             f"{camera['height_px']}) is {camera['hfov_deg']:.3f} deg across; export it with the "
+                             f"camera of its checkpoints (policy.export.checkpoints_camera)")
 
 
 def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata: dict | None = None,
@@ -123,8 +124,10 @@ def export_onnx(model: StudentNet | StudentEnsemble, path: str | Path, metadata:
     """Write ``model`` (a student, or a :class:`policy.ensemble.StudentEnsemble`, which has the
     same signature) to ``path`` atomically, with the metadata ``policy.runtime`` reads.
     ``camera``: the native camera of the training frames (a ``policy.camera_contract`` record,
-    e.g. :func:`checkpoints_camera`, or a ``perception.camera.CameraConfig``); ``None``:
-    ``LEGACY_CAMERA``, the camera of every dataset before manifests recorded one."""
+    e.g. :func:`checkpoints_camera` of the model's checkpoints, or a
+    ``perception.camera.CameraConfig``); ``None``: ``LEGACY_CAMERA``, the camera of every dataset
+    before manifests recorded one, and of a model made in code (tests, benchmarks). Give the
+    checkpoints' camera for a trained model: ``tools/export`` does."""
     path = Path(path)
     camera = camera_record(LEGACY_CAMERA if camera is None else camera)
     _check_column_head_camera(model, camera)

@@ -33,6 +33,17 @@ class StudentPolicy:
         """The network input's side (px) the frames must be rendered at: the model's."""
         return self.runtime.image_size_px
 
+    @property
+    def native_camera(self):
+        """The perception camera the frames must come from: the one in the model's contract
+        (policy.runtime ``camera``), with the default camera's mount and clip range."""
+        from dataclasses import replace
+
+        from perception.camera import DEFAULT_CAMERA
+
+        c = self.runtime.camera
+        return replace(DEFAULT_CAMERA, width_px=c["width_px"], height_px=c["height_px"], vfov_deg=c["vfov_deg"])
+
     def reset(self, scene, v_set_m_s: float) -> None:  # the student never sees the scene
         self.v_set_m_s = v_set_m_s
         self.history.reset()  # a flight's history starts at its first decision, as in the dataset

@@ -15,8 +15,11 @@ Outputs in ``out_dir``: ``checkpoint.pt`` (model, optimiser, epoch, RNG states; 
 atomically each epoch; ``resume=True`` continues from it), ``best.pt`` (lowest validation loss),
 ``metrics.csv`` (one row per epoch) and ``loss_curve.png``; with ``keep_epochs`` also
 ``epoch_NNN.pt`` for each epoch (validation loss is not closed-loop success: pick among them by
-flying, ``tools/evaluate --split val``). ``init_from`` starts the model from another run's
-tensors where name and shape match (a new head on trained backbones).
+flying, ``tools/evaluate --split val``). Every checkpoint and ``train_info.json`` keep the
+dataset's native camera under ``"camera"`` (session 31, ``policy.camera_contract``), which
+``tools/export`` writes into the model's contract. ``init_from`` starts the model from another run's
+tensors where name and shape match (a new head on trained backbones; the other run's camera
+is not checked: features may be fine-tuned on another camera's frames).
 """
 from __future__ import annotations
 
@@ -433,8 +436,9 @@ def _with_dataset_camera(cfg: TrainConfig, cam: dict, progress: bool) -> tuple[T
     if abs(got - cam["hfov_deg"]) <= 1e-6:
         return cfg, cam
     if abs(got - default) > 1e-6:
-        raise ValueError(f"{cfg.dataset_dir}: its frames come from a {cam['width_px']}x{cam['height_px']} camera "
-                         f"{cam['hfov_deg']:.3f} deg across, but the model config names camera_hfov_deg {got:.3f}")
+        raise ValueError(f"{cfg.dataset_dir}: its frames come from a {cam['width_px']}x{cam['height_px']} camera, "
+                         f"{cam['hfov_deg']:.3f} deg across, but the model config names camera_hfov_deg {got:.3f}; "
+                         f"leave the field at its default and the run takes the dataset's")
     if progress:
         print(f"camera: the dataset's {cam['width_px']}x{cam['height_px']}, {cam['hfov_deg']:.3f} deg across", flush=True)
     return replace(cfg, model=replace(cfg.model, camera_hfov_deg=cam["hfov_deg"])), cam

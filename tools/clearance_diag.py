@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from policy.clearance import CLEARANCE_CLIP_M, blocked_share, decide_index  # noqa: E402
 from policy.dataset import load_manifest, load_shards  # noqa: E402
-from policy.export import load_student  # noqa: E402
+from policy.export import checkpoints_camera, load_student  # noqa: E402
 from policy.train import InMemorySamples, run_split, split_by_scene  # noqa: E402
 
 LOWERED_M = (0.1, 0.2, 0.3)
@@ -82,7 +82,7 @@ def main() -> int:
     seed, fraction = run_split(a.checkpoint)
     seed = seed if a.seed is None else a.seed
     fraction = fraction if a.val_fraction is None else a.val_fraction
-    manifest = load_manifest(a.data, image_size_px=net.cfg.image_size_px)
+    manifest = load_manifest(a.data, image_size_px=net.cfg.image_size_px, camera=checkpoints_camera([a.checkpoint]))
     _, val = split_by_scene(manifest.shards, fraction, seed)
     va = InMemorySamples(load_shards(manifest, names=val), net.cfg.state_dim, net.cfg.history_frames, net.cfg.history_step_s)
     if va.cand is None:

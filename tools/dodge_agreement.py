@@ -27,7 +27,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from policy.dataset import load_manifest, load_shards  # noqa: E402
-from policy.export import load_student  # noqa: E402
+from policy.export import checkpoints_camera, load_student  # noqa: E402
 from policy.train import InMemorySamples, run_split, split_by_scene  # noqa: E402
 
 
@@ -63,7 +63,7 @@ def main() -> int:
         return label_statistics(load_manifest(a.data))
     torch.set_num_threads(1)
     net = load_student(a.checkpoint)
-    manifest = load_manifest(a.data, image_size_px=net.cfg.image_size_px)
+    manifest = load_manifest(a.data, image_size_px=net.cfg.image_size_px, camera=checkpoints_camera([a.checkpoint]))
     seed, fraction = run_split(a.checkpoint)  # the run's own validation scenes (policy.train)
     _, val = split_by_scene(manifest.shards, fraction, seed)
     data = InMemorySamples(load_shards(manifest, names=val), net.cfg.state_dim, net.cfg.history_frames,

@@ -54,7 +54,7 @@ def _build_config(cls: type, kw: dict[str, Any]) -> Any:
     return cls(**flat)
 
 
-VIEW_OPTIONS = ("view", "view_memory_s")  # make_policy's wrapper options, not fields of a config
+VIEW_OPTIONS = ("view", "view_memory_s", "camera")  # make_policy's wrapper options, not fields of a config
 _DETERMINISTIC = ("sps", "grid", "plan", "reactive")  # policies that the flight seed does not change
 
 
@@ -110,12 +110,16 @@ POLICIES: dict[str, Callable[..., Policy]] = {
 
 def make_policy(name: str, **kw: Any) -> Policy:
     """A fresh policy by registry name (``sps``, ``grid``, ``vitfly``, ``plan``, ``straight``,
-    ``reactive``: the depth-only planner of policy.reactive, which needs perception frames)."""
+    ``reactive``: the depth-only planner of policy.reactive, which needs perception frames).
+    ``view`` (``camera``, ``depth``) wraps the expert in what a camera sees (policy.experts.visible),
+    with ``view_memory_s`` and ``camera`` (a ``perception.camera.CameraConfig``; default
+    ``DEFAULT_CAMERA``: a collection passes its sensor's, so that the labels see its frames)."""
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
-    view, memory_s = kw.get("view"), kw.get("view_memory_s")
-    if memory_s is not None and view is None:
-        raise ValueError("view_memory_s needs a view (view=camera or view=depth)")
+    view, memory_s, camera = kw.get("view"), kw.get("view_memory_s"), kw.get("camera")
+    for k in ("view_memory_s", "camera"):
+        if kw.get(k) is not None and view is None:
+            raise ValueError(f"{k} needs a view (view=camera or view=depth)")
     policy = POLICIES[name](**config_options(name, kw))
     if view is None:
         return policy
@@ -123,6 +127,7 @@ def make_policy(name: str, **kw: Any) -> Policy:
 
     if view not in VIEWS:
         raise ValueError(f"unknown view {view!r}; known: {', '.join(VIEWS)}")
+    cam = {} if camera is None else {"camera": camera}
     if view == "depth":
-        return DepthView(policy, memory_s=float(memory_s or 0.0))
-    return ViewLimited(policy, memory_s=float(memory_s or 0.0))
+        return DepthView(policy, memory_s=float(memory_s or 0.0), **cam)
+    return ViewLimited(policy, memory_s=float(memory_s or 0.0), **cam)

@@ -315,8 +315,16 @@ def test_that_the_datasets_camera_goes_through_training_into_the_models_contract
     rt.check_camera(480, 480)  # the same angles at twice the resolution
     with pytest.raises(InputError, match=r"frames come from a 320x240 camera \(86.1 deg across\)"):
         rt.check_camera(320, 240)
+    # tools/evaluate renders a student's frames with its model's camera: the flight is flown (a
+    # 1 s timeout after take-off), not refused at its first decision (Outcome.POLICY_ERROR)
+    from policy.runner import FlightConfig
+    from policy.sweep import FlightSpec, run_flight
+
+    r = run_flight(FlightSpec("student", "static:1", 5.0, policy_kw=(("model", str(tmp_path / "sq.onnx")),)),
+                   flight_cfg=FlightConfig(timeout_s=1.0))
+    assert r["outcome"] == "timeout" and r["n_decisions"] >= 25, r
     # a config that names another field of view than the dataset's is refused, before any checkpoint
-    with pytest.raises(ValueError, match=r"240x240 camera 70.000 deg across, but the model config names camera_hfov_deg 60.000"):
+    with pytest.raises(ValueError, match=r"240x240 camera, 70.000 deg across, but the model config names camera_hfov_deg 60.000"):
         train(TrainConfig(dataset_dir=tmp_path / "sq", out_dir=tmp_path / "run60", epochs=1, batch_size=8,
                           model=StudentConfig(**{**model_cfg.to_dict(), "camera_hfov_deg": 60.0})), progress=False)
     assert not (tmp_path / "run60").exists()

@@ -194,8 +194,21 @@ def test_that_a_dataset_records_its_camera_and_refuses_frames_of_another(tmp_pat
     (tmp_path / "old" / "manifest.json").write_text(json.dumps(doc))
     assert load_manifest(tmp_path / "old", camera=DEFAULT_CAMERA).camera == old.camera == {
         **LEGACY_CAMERA, "hfov_deg": pytest.approx(DEFAULT_CAMERA.hfov_deg, abs=1e-9)}
+    with pytest.raises(DatasetError, match="320x240, 70 deg vertical camera, asked for 224x224"):
+        collect(replace(cfg, out_dir=tmp_path / "old"), progress=False)
+    load_manifest(tmp_path / "old").save()  # the next write (Manifest.commit saves) states the camera it read
+    assert json.loads((tmp_path / "old" / "manifest.json").read_text())["camera"] == old.camera
+    # a view-limited labeller sees the collection's camera, not the default one
+    labeller = replace(cfg, expert_options=(("view", "depth"),)).make_expert()
+    assert labeller.camera == square and labeller.view == "depth"
+    from policy.experts import make_policy
+
+    with pytest.raises(ValueError, match="camera needs a view"):
+        make_policy("sps", camera=square)
     for bad, why in (({"width_px": 320, "height_px": 0, "vfov_deg": 70.0}, "sizes must be positive"),
                      ({"width_px": 320.5, "height_px": 240, "vfov_deg": 70.0}, "sizes must be integers"),
+                     ({"width_px": float("inf"), "height_px": 240, "vfov_deg": 70.0}, "OverflowError"),
+                     ({"width_px": 320, "height_px": 240, "vfov_deg": "70"}, "vfov_deg a number"),
                      ({"width_px": 320, "height_px": 240, "vfov_deg": 70.0, "hfov_deg": 70.0}, "hfov_deg is not the 86.0")):
         (tmp_path / "old" / "manifest.json").write_text(json.dumps({**doc, "camera": bad}))
         with pytest.raises(DatasetError, match=rf"manifest.json: bad camera: .*{why}"):

@@ -123,10 +123,13 @@ def test_that_tools_export_writes_an_ensemble_with_its_mirror_that_the_runtime_f
     r = subprocess.run([sys.executable, str(ROOT / "tools" / "export"), "--checkpoint", str(tmp_path / "fusion.pt"),
                         "--checkpoint", str(tmp_path / "sq.pt"), "--out", str(bad)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and not bad.exists(), r.stderr
-    assert "trained on different cameras" in r.stderr and "fusion.pt: 320x240" in r.stderr and "sq.pt: 224x224" in r.stderr
-    assert "from a 320x240 camera" in subprocess.run(
-        [sys.executable, str(ROOT / "tools" / "export"), "--checkpoint", str(tmp_path / "fusion.pt"), "--out", str(bad)],
-        capture_output=True, text=True, timeout=300).stdout
+    assert "trained on different cameras" in r.stderr and "fusion.pt: 320x240, 70 deg" in r.stderr and "sq.pt: 224x224" in r.stderr
+    # alone, its checkpoint's camera is its model's
+    sq = tmp_path / "sq.onnx"
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "export"), "--checkpoint", str(tmp_path / "sq.pt"), "--out", str(sq)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "from a 224x224 camera" in r.stdout, r.stderr
+    assert OnnxPolicyRuntime(sq).camera == camera_record({"width_px": 224, "height_px": 224, "vfov_deg": 70.0})
 
 
 def test_that_an_export_failing_its_parity_check_leaves_the_model_already_at_out_as_it_was(tmp_path):
