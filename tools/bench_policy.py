@@ -5,9 +5,12 @@
    ORT_ENABLE_ALL, onnxruntime's default), p50 / p99 over ``--decisions`` calls with fixed
    seeded inputs, after a warm-up:
    - the shipped model (``--model``, default ``models/student_fusion.onnx``: the ``cpu``
-     preset, 96 × 96 inputs) — the JSON keys ``onnx_p50_ms`` / ``onnx_p99_ms``;
-   - the same network at the paper's 224 × 224 (random init, exported here; needs the train
+     preset's 96 × 96 inputs; since session 31 the dilated MobileNet pair with the column
+     clearance head, models/README.md) — the JSON keys ``onnx_p50_ms`` / ``onnx_p99_ms``;
+   - the ``cpu`` preset's network at the paper's 224 × 224 (random init, exported here; needs the train
      extra) — the shape the issue's 7 ms reference figure is for;
+   - ``--baseline FILE``: another model's latency in the same run (the model shipped before,
+     say), since this VM's speed varies from day to day — JSON ``onnx_p50_ms_baseline`` / ``_p99``;
    - the shipped model quantised to int8 with ``onnxruntime.quantization.quantize_dynamic``,
      for reference only: it is not what flies, so its closed-loop success is not claimed.
 2. Training throughput on CPU (all cores): forward + loss + backward + AdamW step of the
@@ -161,6 +164,10 @@ def main(a: argparse.Namespace) -> int:
         rows.append((f"{model.name} ({'shipped' if shipped else '--model'}, {size} px, fp32)", p50, p99))
         p50_paced, p99_paced, _ = onnx_latency(model, paced, pace_hz=30.0)
         rows.append(("  the same, paced at 30 Hz (idle between decisions)", p50_paced, p99_paced))
+        base = None
+        if a.baseline is not None:  # another model on the same machine in the same run, e.g. the one shipped before
+            base = onnx_latency(Path(a.baseline), a.decisions)
+            rows.append((f"baseline {Path(a.baseline).name} ({base[2]} px, fp32)", base[0], base[1]))
         big = export_random(224, tmp)
         p50_224 = p99_224 = None
         if big is not None:
@@ -215,6 +222,7 @@ def main(a: argparse.Namespace) -> int:
         "train_samples_per_s_paper": None if thr["cpu_paper"] is None else round(thr["cpu_paper"], 1),
         **{f"train_samples_per_s_{k}": round(v, 1) for k, v in thr.items() if k.startswith("cuda") and v},
         "flights_per_cell": a.flights,
+        **({} if base is None else {"onnx_p50_ms_baseline": round(base[0], 3), "onnx_p99_ms_baseline": round(base[1], 3)}),
     }
     print(json.dumps(result))
     return 0
@@ -228,11 +236,14 @@ def cli() -> int:
     p.add_argument("--flights", type=int, default=10, help="held-out static scenes per speed")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", default=str(ROOT / "runs" / "bench_policy"))
+    p.add_argument("--baseline", default=None, help="another ONNX model whose latency is measured in the same run "
+                   "(e.g. the previously shipped one: git show REV:models/student_fusion.onnx > FILE)")
     a = p.parse_args()
     if a.decisions < 10 or a.train_steps < 1 or a.flights < 1:
         p.error("--decisions >= 10, --train-steps >= 1, --flights >= 1")
-    if not Path(a.model).is_file():
-        p.error(f"model file not found: {a.model}")
+    for f in (a.model, a.baseline):
+        if f is not None and not Path(f).is_file():
+            p.error(f"model file not found: {f}")
     return main(a)
 
 
