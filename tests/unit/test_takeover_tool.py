@@ -24,7 +24,7 @@ def test_that_takeover_reflies_each_collision_from_the_switch_and_counts_what_it
     alone = [x for x in rows if "takeover_at_s" not in x["policy_kw"]]
     retry = [x for x in rows if "takeover_at_s" in x["policy_kw"]]
     crashes = [x for x in alone if x["outcome"] == "collision"]
-    assert crashes  # the shipped student collides on both seeds (at 7.1 and 12.6 s), so the retries are tested
+    assert crashes  # the shipped student collides on at least one of the two seeds, so the retries are tested
     assert table["flights"]["static"] == len(alone) == 2
     assert table["collisions"]["static"] == len(crashes) and table["student_success"]["static"] == sum(
         x["outcome"] == "success" for x in alone)
