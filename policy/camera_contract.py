@@ -35,13 +35,12 @@ def camera_record(cam: object) -> dict:
     states one, an hfov that the three give. ``cam`` is a dict with those keys, or an object with
     those attributes (``perception.camera.CameraConfig``). A ``ValueError`` names what is wrong."""
     keys = ("width_px", "height_px", "vfov_deg")
-    if isinstance(cam, dict):
-        missing = [k for k in keys if k not in cam]
-    else:
-        missing = [k for k in keys if not hasattr(cam, k)]
+    if not isinstance(cam, dict):  # a CameraConfig: its three fields (its hfov_deg is derived, not stated)
+        cam = {k: getattr(cam, k) for k in keys if hasattr(cam, k)}
+    missing = [k for k in keys if k not in cam]
     if missing:
         raise ValueError(f"{cam!r}: no {', '.join(missing)}")
-    w, h, v = (cam[k] if isinstance(cam, dict) else getattr(cam, k) for k in keys)
+    w, h, v = (cam[k] for k in keys)
     try:
         if any(isinstance(x, (bool, str)) for x in (w, h, v)) or int(w) != w or int(h) != h:
             raise ValueError("sizes must be integers and vfov_deg a number")
@@ -51,9 +50,8 @@ def camera_record(cam: object) -> dict:
     if w <= 0 or h <= 0 or not 0.0 < v < 180.0:
         raise ValueError(f"{cam!r}: sizes must be positive and vfov_deg in (0, 180)")
     hf = hfov_deg(w, h, v)
-    stated = cam.get("hfov_deg") if isinstance(cam, dict) else None
-    if isinstance(cam, dict) and "hfov_deg" in cam and not (
-            isinstance(stated, (int, float)) and not isinstance(stated, bool) and abs(stated - hf) < 1e-6):
+    stated = cam.get("hfov_deg", hf)
+    if isinstance(stated, bool) or not isinstance(stated, (int, float)) or abs(stated - hf) >= 1e-6:
         raise ValueError(f"{cam!r}: hfov_deg is not the {hf:.6f} deg that its size and vfov_deg give")
     return {"width_px": w, "height_px": h, "vfov_deg": v, "hfov_deg": hf}
 

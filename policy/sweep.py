@@ -183,9 +183,10 @@ def run_flight(spec: FlightSpec, record_dir: str | None = None, flight_cfg: Any 
 
         # a student's frames: its network input's size and its model's native camera (its contract);
         # anything else: the default sensor head
-        size, cam = getattr(policy, "network_size_px", None), getattr(policy, "native_camera", None)
-        head = SensorHeadConfig(**({} if size is None else {"network_size_px": size}), **({} if cam is None else {"camera": cam}))
-        frames = SensorFrames(scene, head, depth_only=getattr(policy, "frames_depth_only", False))  # reactive, view="depth"
+        head = {k: v for k, v in (("network_size_px", getattr(policy, "network_size_px", None)),
+                                  ("camera", getattr(policy, "native_camera", None))) if v is not None}
+        frames = SensorFrames(scene, SensorHeadConfig(**head),
+                              depth_only=getattr(policy, "frames_depth_only", False))  # reactive, view="depth"
     t0 = time.perf_counter()
     res = fly(policy, scene, cfg, frame_source=frames)
     wall = time.perf_counter() - t0

@@ -525,16 +525,15 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
                "lr_end": opt.param_groups[0]["lr"]}
         _append_metrics(metrics_path, row)
         score = val_loss if not math.isnan(val_loss) else row["train_loss"]
+        # what every checkpoint holds; checkpoint.pt adds what a resumed run needs
+        weights = {"model": model.state_dict(), "model_config": cfg.model.to_dict(), "camera": cam, "epoch": epoch + 1}
         if score < best:
             best = score
-            _save_atomic({"model": model.state_dict(), "model_config": cfg.model.to_dict(), "camera": cam, "epoch": epoch + 1},
-                         out / "best.pt")
+            _save_atomic(weights, out / "best.pt")
         if cfg.keep_epochs:
-            _save_atomic({"model": model.state_dict(), "model_config": cfg.model.to_dict(), "camera": cam, "epoch": epoch + 1},
-                         out / f"epoch_{epoch + 1:03d}.pt")
-        _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1, "best_val": best,
-                      "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                      "model_config": cfg.model.to_dict(), "camera": cam}, ckpt_path)
+            _save_atomic(weights, out / f"epoch_{epoch + 1:03d}.pt")
+        _save_atomic({**weights, "optimizer": opt.state_dict(), "best_val": best, "numpy_rng": rng.bit_generator.state,
+                      "torch_rng": torch.get_rng_state()}, ckpt_path)
         _plot(metrics_path, out / "loss_curve.png")
         if progress:
             print(f"epoch {epoch + 1}: train {row['train_loss']:.4f}  val {val_loss:.4f}  ({row['epoch_s']} s)", flush=True)

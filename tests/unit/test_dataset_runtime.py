@@ -185,7 +185,7 @@ def test_that_a_dataset_records_its_camera_and_refuses_frames_of_another(tmp_pat
         collect(CollectConfig(out_dir=tmp_path / "sq", image_size_px=32, workers=1), progress=False)
     assert (tmp_path / "sq" / "manifest.json").read_bytes() == before and sorted(p.name for p in (tmp_path / "sq").iterdir()) == ["manifest.json"]
     cfg = CollectConfig(out_dir=tmp_path / "sq", image_size_px=32, workers=1, sensor=SensorHeadConfig(camera=square))
-    assert collect(replace(cfg), jobs=[], progress=False).camera == m.camera  # the same camera appends
+    assert collect(cfg, jobs=[], progress=False).camera == m.camera  # the same camera appends
 
     # a manifest from before session 31 names none: its frames came from LEGACY_CAMERA (the default)
     old = load_manifest(tmp_path / "old", 32, 8, create=True)
